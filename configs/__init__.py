@@ -1,0 +1,1 @@
+"""YAML overrides of the typed defaults: avatars, tasks and training runs."""

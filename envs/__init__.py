@@ -1,0 +1,1 @@
+"""The world: the digital human, its rifle, the ground, contact mechanics and the tasks."""

@@ -1,0 +1,1 @@
+"""The digital human: anthropometry, skeleton, avatars, rifle and the MJCF builder."""

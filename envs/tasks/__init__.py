@@ -1,0 +1,1 @@
+"""Aim, kneel and prone tasks: phases, contact schedules and targets as data."""

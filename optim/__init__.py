@@ -1,0 +1,1 @@
+"""Predictive dynamics: transcription, costs, constraints, solve and reference trajectories."""

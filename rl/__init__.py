@@ -1,0 +1,1 @@
+"""Policies (PPO) that imitate the solver's references and generalise them."""
