@@ -1,0 +1,1 @@
+"""Contact mechanics: contact areas, NCM and ZMP, re-partitioning, stability margins."""
