@@ -15,34 +15,64 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from predyn.envs.human.avatar import Avatar, InvalidAvatar, armor_catalogue, builtin_avatars, load_avatar
+from predyn.envs.human.avatar import (
+    Avatar,
+    InvalidAvatar,
+    armor_catalogue,
+    builtin_avatars,
+    load_avatar,
+)
 from predyn.envs.human.rifle import RIFLES, InvalidRifle, Rifle
 
 
 def _add_avatar_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("avatar and rifle")
-    group.add_argument("--avatar", default="santos",
-                       help="built-in avatar name or path to an avatar .yaml (default: santos)")
+    group.add_argument(
+        "--avatar",
+        default="santos",
+        help="built-in avatar name or path to an avatar .yaml (default: santos)",
+    )
     group.add_argument("--stature", type=float, metavar="M", help="override stature, m")
     group.add_argument("--mass", type=float, metavar="KG", help="override body mass, kg")
     group.add_argument("--sex", choices=("male", "female"), help="override sex")
-    group.add_argument("--armor", nargs="*", metavar="PIECE", default=None,
-                       help="armor pieces to wear (see `predyn avatars`)")
+    group.add_argument(
+        "--armor",
+        nargs="*",
+        metavar="PIECE",
+        default=None,
+        help="armor pieces to wear (see `predyn avatars`)",
+    )
     group.add_argument("--backpack", type=float, metavar="KG", help="backpack mass, kg")
-    group.add_argument("--joint-limits", choices=("passive", "normal"),
-                       help="joint range set (default: passive, seed table 5.3)")
+    group.add_argument(
+        "--joint-limits",
+        choices=("passive", "normal"),
+        help="joint range set (default: passive, seed table 5.3)",
+    )
     group.add_argument("--rifle", choices=sorted(RIFLES), default="m4", help="rifle model")
-    group.add_argument("--stock-length", type=float, metavar="M",
-                       help="length of pull, m (default: the rifle's)")
-    group.add_argument("--attachment", type=int, choices=(1, 2, 3), default=1,
-                       help="rifle attachment type of seed table 6.8 (default: 1, pistol grip)")
+    group.add_argument(
+        "--stock-length", type=float, metavar="M", help="length of pull, m (default: the rifle's)"
+    )
+    group.add_argument(
+        "--attachment",
+        type=int,
+        choices=(1, 2, 3),
+        default=1,
+        help="rifle attachment type of seed table 6.8 (default: 1, pistol grip)",
+    )
 
 
 def _avatar_and_rifle(args: argparse.Namespace) -> tuple[Avatar, Rifle]:
-    overrides = {key: value for key, value in (
-        ("stature_m", args.stature), ("mass_kg", args.mass), ("sex", args.sex),
-        ("backpack_kg", args.backpack), ("joint_limits", args.joint_limits),
-    ) if value is not None}
+    overrides = {
+        key: value
+        for key, value in (
+            ("stature_m", args.stature),
+            ("mass_kg", args.mass),
+            ("sex", args.sex),
+            ("backpack_kg", args.backpack),
+            ("joint_limits", args.joint_limits),
+        )
+        if value is not None
+    }
     if args.armor is not None:
         overrides["armor"] = tuple(args.armor)
     avatar = load_avatar(args.avatar, **overrides)
@@ -67,10 +97,18 @@ def _summary(avatar: Avatar, rifle: Rifle) -> dict[str, object]:
     human = HumanModel(avatar, rifle)
     model = human.mj_model
     return {
-        "avatar": avatar.name, "sex": avatar.sex, "stature_m": avatar.stature_m,
-        "mass_kg": avatar.mass_kg, "armor": list(avatar.armor), "backpack_kg": avatar.backpack_kg,
-        "rifle": rifle.model, "stock_length_m": rifle.stock_length, "attachment": rifle.attachment,
-        "nq": int(model.nq), "nv": int(model.nv), "bodies": int(model.nbody - 1),
+        "avatar": avatar.name,
+        "sex": avatar.sex,
+        "stature_m": avatar.stature_m,
+        "mass_kg": avatar.mass_kg,
+        "armor": list(avatar.armor),
+        "backpack_kg": avatar.backpack_kg,
+        "rifle": rifle.model,
+        "stock_length_m": rifle.stock_length,
+        "attachment": rifle.attachment,
+        "nq": int(model.nq),
+        "nv": int(model.nv),
+        "bodies": int(model.nbody - 1),
         "total_mass_kg": float(model.body_subtreemass[1]),
     }
 
@@ -100,23 +138,33 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``predyn`` tool."""
     parser = argparse.ArgumentParser(
-        prog="predyn", description="Predictive dynamics of human motion with contact.")
+        prog="predyn", description="Predictive dynamics of human motion with contact."
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("avatars", help="list built-in avatars and armor pieces",
-                       description="List the built-in avatars and the armor pieces.")
+    p = sub.add_parser(
+        "avatars",
+        help="list built-in avatars and armor pieces",
+        description="List the built-in avatars and the armor pieces.",
+    )
     p.set_defaults(func=_cmd_avatars)
 
-    p = sub.add_parser("model", help="write the MJCF of an avatar with its rifle",
-                       description="Write the MJCF of an avatar holding its rifle and print a "
-                                   "summary (degrees of freedom, masses).")
+    p = sub.add_parser(
+        "model",
+        help="write the MJCF of an avatar with its rifle",
+        description="Write the MJCF of an avatar holding its rifle and print a "
+        "summary (degrees of freedom, masses).",
+    )
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/model.xml", help="MJCF file to write")
     p.set_defaults(func=_cmd_model)
 
-    p = sub.add_parser("demo", help="build the default avatar and picture it",
-                       description="Build an avatar, write its MJCF, a picture of it standing and "
-                                   "kneeling with the rifle, and a rerun recording.")
+    p = sub.add_parser(
+        "demo",
+        help="build the default avatar and picture it",
+        description="Build an avatar, write its MJCF, a picture of it standing and "
+        "kneeling with the rifle, and a rerun recording.",
+    )
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/demo", help="output folder")
     p.set_defaults(func=_cmd_demo)

@@ -9,16 +9,19 @@ from predyn.envs.human.model import HumanModel
 from predyn.envs.human.rifle import InvalidRifle, Rifle
 
 
-@pytest.mark.parametrize("fields, words", [
-    ({"mass_kg": -5.0}, ["mass_kg", "-5.0", "35.0..160.0"]),
-    ({"stature_m": 2.6}, ["stature_m", "1.4..2.1"]),
-    ({"stature_m": 175.0, "mass_kg": 78.0}, ["stature_m"]),
-    ({"sex": "robot"}, ["sex", "'male'", "'female'"]),
-    ({"armor": ("kevlar_socks",)}, ["armor", "kevlar_socks", "knee_chiclets"]),
-    ({"joint_limits": "loose"}, ["joint_limits", "passive", "normal"]),
-    ({"backpack_kg": 90.0}, ["backpack_kg", "0.0..60.0"]),
-    ({"stature_m": 1.5, "mass_kg": 140.0}, ["kg/m^2"]),
-])
+@pytest.mark.parametrize(
+    "fields, words",
+    [
+        ({"mass_kg": -5.0}, ["mass_kg", "-5.0", "35.0..160.0"]),
+        ({"stature_m": 2.6}, ["stature_m", "1.4..2.1"]),
+        ({"stature_m": 175.0, "mass_kg": 78.0}, ["stature_m"]),
+        ({"sex": "robot"}, ["sex", "'male'", "'female'"]),
+        ({"armor": ("kevlar_socks",)}, ["armor", "kevlar_socks", "knee_chiclets"]),
+        ({"joint_limits": "loose"}, ["joint_limits", "passive", "normal"]),
+        ({"backpack_kg": 90.0}, ["backpack_kg", "0.0..60.0"]),
+        ({"stature_m": 1.5, "mass_kg": 140.0}, ["kg/m^2"]),
+    ],
+)
 def test_bad_fields(fields, words):
     with pytest.raises(InvalidAvatar) as err:
         Avatar(**fields)

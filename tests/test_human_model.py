@@ -22,8 +22,9 @@ from predyn.envs.human.skeleton import build_body_plan
 AVATARS = ["santos", "santos_a", "santos_c", "sophia"]
 
 
-@pytest.fixture(scope="module", params=[
-    ("santos", 1), ("sophia", 1), ("santos_a", 2), ("santos_c", 3)])
+@pytest.fixture(
+    scope="module", params=[("santos", 1), ("sophia", 1), ("santos_a", 2), ("santos_c", 3)]
+)
 def human(request):
     name, attachment = request.param
     return HumanModel(load_avatar(name), Rifle(attachment=attachment))
@@ -104,8 +105,13 @@ def test_inverse_dynamics_agree(human):
         qpos, qvel, qacc = _random_state(model, rng)
         data.qpos[:], data.qvel[:], data.qacc[:] = qpos, qvel, qacc
         mujoco.mj_inverse(model, data)
-        tau = pin.rnea(pmodel, pdata, human.q_to_pinocchio(qpos),
-                       human.v_to_pinocchio(qpos, qvel), human.a_to_pinocchio(qpos, qvel, qacc))
+        tau = pin.rnea(
+            pmodel,
+            pdata,
+            human.q_to_pinocchio(qpos),
+            human.v_to_pinocchio(qpos, qvel),
+            human.a_to_pinocchio(qpos, qvel, qacc),
+        )
         tau = human.force_from_pinocchio(qpos, tau)
         scale = np.abs(data.qfrc_inverse).max()
         np.testing.assert_allclose(tau, data.qfrc_inverse, rtol=0, atol=1e-8 * scale)
@@ -173,14 +179,25 @@ def test_joint_limits_match_the_seed():
 
 def test_degrees_of_freedom_by_region():
     groups = {
-        "spine": [n for n in JOINT_NAMES if n.split("_")[0] in ("lumbar", "thoracolumbar", "lower",
-                                                                 "upper") and "neck" not in n],
+        "spine": [
+            n
+            for n in JOINT_NAMES
+            if n.split("_")[0] in ("lumbar", "thoracolumbar", "lower", "upper") and "neck" not in n
+        ],
         "neck": [n for n in JOINT_NAMES if "neck" in n],
-        "arms": [n for n in JOINT_NAMES if any(p in n for p in (
-            "clavicle", "shoulder_", "elbow", "forearm", "wrist"))],
+        "arms": [
+            n
+            for n in JOINT_NAMES
+            if any(p in n for p in ("clavicle", "shoulder_", "elbow", "forearm", "wrist"))
+        ],
         "legs": [n for n in JOINT_NAMES if any(p in n for p in ("hip", "knee", "ankle", "toe"))],
     }
-    assert {k: len(v) for k, v in groups.items()} == {"spine": 12, "neck": 5, "arms": 18, "legs": 14}
+    assert {k: len(v) for k, v in groups.items()} == {
+        "spine": 12,
+        "neck": 5,
+        "arms": 18,
+        "legs": 14,
+    }
     assert len(JOINT_NAMES) == 49 == len(set(JOINT_NAMES))
 
 
@@ -192,7 +209,7 @@ def test_mirrored_joints_move_symmetrically():
     for name in JOINT_NAMES:
         if not name.startswith("right_"):
             continue
-        twin = "left_" + name[len("right_"):]
+        twin = "left_" + name[len("right_") :]
         data.qpos[:] = human.standing_qpos()
         data.qpos[7 + JOINT_NAMES.index(name)] = 0.4
         data.qpos[7 + JOINT_NAMES.index(twin)] = 0.4
@@ -200,8 +217,9 @@ def test_mirrored_joints_move_symmetrically():
         distal = "grasp" if joint(name).region == "upper_limb" else "toe_outer"
         right = data.site(f"right_{distal}").xpos.copy()
         left = data.site(f"left_{distal}").xpos.copy()
-        np.testing.assert_allclose(right * np.array([1.0, -1.0, 1.0]), left, atol=1e-9,
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            right * np.array([1.0, -1.0, 1.0]), left, atol=1e-9, err_msg=name
+        )
         data.qpos[7 + JOINT_NAMES.index(twin)] = 0.0
         mujoco.mj_forward(model, data)
         assert np.linalg.norm(data.site(f"left_{distal}").xpos - left) > 1e-3, twin
@@ -259,11 +277,14 @@ def test_armor_and_backpack():
     assert d1.subtree_com[1][0] < d0.subtree_com[1][0] - 0.02  # the backpack pulls the CoM back
 
 
-@pytest.mark.parametrize("attachment, hand, point", [
-    (1, "right_grasp", "rifle_pistol_grip"),
-    (2, "right_grasp", "rifle_stock_wrist"),
-    (3, "left_grasp", "rifle_handguard"),
-])
+@pytest.mark.parametrize(
+    "attachment, hand, point",
+    [
+        (1, "right_grasp", "rifle_pistol_grip"),
+        (2, "right_grasp", "rifle_stock_wrist"),
+        (3, "left_grasp", "rifle_handguard"),
+    ],
+)
 def test_rifle_attachments(attachment, hand, point):
     human = HumanModel(rifle=Rifle(attachment=attachment))
     model = human.mj_model
@@ -276,8 +297,9 @@ def test_rifle_attachments(attachment, hand, point):
     sight = data.site("rifle_front_sight").xpos - data.site("rifle_rear_sight").xpos
     assert np.isclose(np.linalg.norm(sight), Rifle().spec.sight_radius)
     bore = data.site("rifle_muzzle").xpos - data.site("rifle_butt").xpos
-    assert np.isclose(np.dot(bore / np.linalg.norm(bore), sight / np.linalg.norm(sight)), 1.0,
-                      atol=1e-3)  # sight line parallel to the bore
+    assert np.isclose(
+        np.dot(bore / np.linalg.norm(bore), sight / np.linalg.norm(sight)), 1.0, atol=1e-3
+    )  # sight line parallel to the bore
 
 
 def test_stock_length_moves_only_the_butt():
@@ -295,3 +317,41 @@ def test_builtin_avatars_load():
     assert load_avatar("sophia").sex == "female"
     custom = load_avatar("santos", stature_m=1.9, mass_kg=95.0)
     assert custom.stature_m == 1.9
+
+
+def test_contact_areas_in_place():
+    """Sizes of seed ch. 4-9 and normals pointing from the environment into the body."""
+    human = HumanModel()
+    model = human.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[:] = human.standing_qpos()
+    mujoco.mj_forward(model, data)
+
+    def frame(area):
+        site = data.site(f"{area}_area")
+        half = model.site(f"{area}_area").size[:2]
+        return site.xpos, site.xmat.reshape(3, 3), 2 * half
+
+    for side in ("right", "left"):
+        _, rot_sole, size_sole = frame(f"{side}_sole")
+        _, rot_toe, size_toe = frame(f"{side}_toe")
+        np.testing.assert_allclose(rot_sole[:, 2], [0, 0, 1], atol=1e-12)  # ground pushes up
+        assert 0.23 < size_sole[0] + size_toe[0] < 0.27  # heel to toe tip, Santos: ~0.25 m
+        assert 0.10 < size_sole[1] < 0.12
+        heel, _, size_heel = frame(f"{side}_heel")
+        middle, _, size_middle = frame(f"{side}_middle")
+        assert np.isclose(size_heel[0] + size_middle[0], size_sole[0])
+        assert heel[0] < middle[0]
+        knee, rot_knee, size_knee = frame(f"{side}_knee")
+        np.testing.assert_allclose(rot_knee[:, 2], [-1, 0, 0], atol=1e-12)  # kneeling: front
+        np.testing.assert_allclose(size_knee, [0.1, 0.1])
+        _, rot_elbow, _ = frame(f"{side}_elbow")
+        np.testing.assert_allclose(rot_elbow[:, 2], [1, 0, 0], atol=1e-12)  # back of the elbow
+        _, rot_palm, _ = frame(f"{side}_palm")
+        palm_faces = np.array([0.0, 1.0 if side == "right" else -1.0, 0.0])  # toward the thigh
+        np.testing.assert_allclose(rot_palm[:, 2], -palm_faces, atol=1e-12)
+    butt, rot_butt, size_butt = frame("rifle_butt")
+    np.testing.assert_allclose(size_butt, [0.05, 0.05])
+    np.testing.assert_allclose(butt, data.site("rifle_butt").xpos)
+    bore = data.site("rifle_muzzle").xpos - butt
+    assert np.dot(rot_butt[:, 2], bore) > 0  # the butt's normal points into the rifle

@@ -149,7 +149,9 @@ SPLIT_SPREAD_SHARE = 0.125
 
 
 def split_along(
-    whole: Inertia, direction: NDArray[np.float64], length: float,
+    whole: Inertia,
+    direction: NDArray[np.float64],
+    length: float,
     spread_share: float = SPLIT_SPREAD_SHARE,
 ) -> tuple[Inertia, Inertia]:
     """Divide a segment into two halves of equal mass, one below and one above its centre.
@@ -163,8 +165,10 @@ def split_along(
     offset = spread_share * length * np.asarray(direction, dtype=float)
     half = 0.5 * whole.mass
     own = whole.inertia - 2.0 * half * _skew_square(offset)
-    return (Inertia(half, whole.com - offset, 0.5 * own),
-            Inertia(half, whole.com + offset, 0.5 * own))
+    return (
+        Inertia(half, whole.com - offset, 0.5 * own),
+        Inertia(half, whole.com + offset, 0.5 * own),
+    )
 
 
 def segment_inertia(

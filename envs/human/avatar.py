@@ -113,9 +113,7 @@ class Avatar:
         catalogue = armor_catalogue()
         unknown = [a for a in self.armor if a not in catalogue]
         if unknown:
-            raise InvalidAvatar(
-                f"armor: unknown pieces {unknown}; allowed: {sorted(catalogue)}"
-            )
+            raise InvalidAvatar(f"armor: unknown pieces {unknown}; allowed: {sorted(catalogue)}")
 
     def armor_pieces(self) -> list[ArmorPiece]:
         """The worn armor pieces, resolved from the catalogue."""

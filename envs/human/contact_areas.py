@@ -45,16 +45,37 @@ class BodyContactArea(NamedTuple):
     def vertices(self) -> NDArray[np.float64]:
         """Corners in the body frame, counter-clockwise about ``e3``: ``(4, 3)``."""
         a, b = 0.5 * self.size[0] * self.e1, 0.5 * self.size[1] * self.e2
-        return np.array([self.center - a - b, self.center + a - b, self.center + a + b,
-                         self.center - a + b])
+        return np.array(
+            [self.center - a - b, self.center + a - b, self.center + a + b, self.center - a + b]
+        )
 
 
 SEED_POINT_NAMES = (
-    "LeftMiddle", "RightMiddle", "LeftToe", "RightToe", "LeftToeOuter", "RightToeOuter",
-    "LeftToeInner", "RightToeInner", "LeftHeelOuter", "RightHeelOuter", "LeftHeelInner",
-    "RightHeelInner", "LeftMiddleOuter", "RightMiddleOuter", "LeftMiddleInner",
-    "RightMiddleInner", "LeftKnee", "RightKnee", "LeftWrist", "RightWrist", "LeftElbow",
-    "RightElbow", "LeftHip", "RightHip", "GunButt",
+    "LeftMiddle",
+    "RightMiddle",
+    "LeftToe",
+    "RightToe",
+    "LeftToeOuter",
+    "RightToeOuter",
+    "LeftToeInner",
+    "RightToeInner",
+    "LeftHeelOuter",
+    "RightHeelOuter",
+    "LeftHeelInner",
+    "RightHeelInner",
+    "LeftMiddleOuter",
+    "RightMiddleOuter",
+    "LeftMiddleInner",
+    "RightMiddleInner",
+    "LeftKnee",
+    "RightKnee",
+    "LeftWrist",
+    "RightWrist",
+    "LeftElbow",
+    "RightElbow",
+    "LeftHip",
+    "RightHip",
+    "GunButt",
 )
 """Every point named in seed tables 4.1-4.3 (GRF points and ZMP hull points)."""
 
@@ -62,8 +83,10 @@ SEED_POINT_NAMES = (
 def seed_point_site(seed_name: str) -> str:
     """Site name of a point named in seed tables 4.1-4.3, e.g. ``RightToeOuter``."""
     if seed_name not in SEED_POINT_NAMES:
-        raise KeyError(f"{seed_name!r} is not a point of seed tables 4.1-4.3; "
-                       f"known: {', '.join(SEED_POINT_NAMES)}")
+        raise KeyError(
+            f"{seed_name!r} is not a point of seed tables 4.1-4.3; "
+            f"known: {', '.join(SEED_POINT_NAMES)}"
+        )
     if seed_name == "GunButt":
         return "rifle_butt"
     return re.sub(r"(?<!^)(?=[A-Z])", "_", seed_name).lower()
@@ -76,10 +99,10 @@ def _local(plan: BodyPlan, body: str, world: NDArray[np.float64]) -> NDArray[np.
 def body_contact_areas(plan: BodyPlan, rifle: Rifle) -> list[BodyContactArea]:
     """All contact areas of the avatar and its rifle, in their bodies' frames."""
     lm, L = plan.landmarks, plan.segment_lengths
-    k = float(np.linalg.norm(lm["VERT"] - np.array([0, 0, 0]))) / 1.75  # stature ratio
+    k = float(lm["VERT"][2]) / 1.75  # stature over Santos's: scales the non-foot areas
     x, y, z = np.eye(3)
     areas: list[BodyContactArea] = []
-    foot_len, breadth = L["foot"], L["foot_breadth"]
+    breadth = L["foot_breadth"]
     for side, sign in (("right", -1.0), ("left", 1.0)):
         heel, mtp, ttip = lm[f"{side}_HEEL"], lm[f"{side}_MTP"], lm[f"{side}_TTIP"]
         sole_len = mtp[0] - heel[0]
@@ -88,50 +111,106 @@ def body_contact_areas(plan: BodyPlan, rifle: Rifle) -> list[BodyContactArea]:
         foot = f"{side}_foot"
         on_sole = np.array([0.0, heel[1], sole_z])
         areas += [
-            BodyContactArea(f"{side}_sole", foot,
-                            _local(plan, foot, on_sole + x * (heel[0] + 0.5 * sole_len)),
-                            x, z, (sole_len, breadth)),
-            BodyContactArea(f"{side}_heel", foot,
-                            _local(plan, foot, on_sole + x * (heel[0] + 0.5 * heel_len)),
-                            x, z, (heel_len, breadth)),
-            BodyContactArea(f"{side}_middle", foot,
-                            _local(plan, foot, on_sole + x * (heel[0] + heel_len + 0.5 * (sole_len - heel_len))),
-                            x, z, (sole_len - heel_len, breadth)),
-            BodyContactArea(f"{side}_toe", f"{side}_toes",
-                            _local(plan, f"{side}_toes", on_sole + x * 0.5 * (mtp[0] + ttip[0])),
-                            x, z, (ttip[0] - mtp[0], breadth)),
+            BodyContactArea(
+                f"{side}_sole",
+                foot,
+                _local(plan, foot, on_sole + x * (heel[0] + 0.5 * sole_len)),
+                x,
+                z,
+                (sole_len, breadth),
+            ),
+            BodyContactArea(
+                f"{side}_heel",
+                foot,
+                _local(plan, foot, on_sole + x * (heel[0] + 0.5 * heel_len)),
+                x,
+                z,
+                (heel_len, breadth),
+            ),
+            BodyContactArea(
+                f"{side}_middle",
+                foot,
+                _local(
+                    plan, foot, on_sole + x * (heel[0] + heel_len + 0.5 * (sole_len - heel_len))
+                ),
+                x,
+                z,
+                (sole_len - heel_len, breadth),
+            ),
+            BodyContactArea(
+                f"{side}_toe",
+                f"{side}_toes",
+                _local(plan, f"{side}_toes", on_sole + x * 0.5 * (mtp[0] + ttip[0])),
+                x,
+                z,
+                (ttip[0] - mtp[0], breadth),
+            ),
         ]
         kjc = lm[f"{side}_KJC"]
-        areas.append(BodyContactArea(
-            f"{side}_knee", f"{side}_shank",
-            _local(plan, f"{side}_shank", kjc + np.array([0.05 * k, 0.0, -0.05 * k])),
-            z, -x, (0.1 * k, 0.1 * k)))
+        areas.append(
+            BodyContactArea(
+                f"{side}_knee",
+                f"{side}_shank",
+                _local(plan, f"{side}_shank", kjc + np.array([0.05 * k, 0.0, -0.05 * k])),
+                z,
+                -x,
+                (0.1 * k, 0.1 * k),
+            )
+        )
         ejc = lm[f"{side}_EJC"]
-        areas.append(BodyContactArea(
-            f"{side}_elbow", f"{side}_forearm",
-            _local(plan, f"{side}_forearm", ejc + np.array([-0.035 * k, 0.0, -0.03 * k])),
-            z, x, (0.1 * k, 0.1 * k)))
+        areas.append(
+            BodyContactArea(
+                f"{side}_elbow",
+                f"{side}_forearm",
+                _local(plan, f"{side}_forearm", ejc + np.array([-0.035 * k, 0.0, -0.03 * k])),
+                z,
+                x,
+                (0.1 * k, 0.1 * k),
+            )
+        )
         wjc = lm[f"{side}_WJC"]
         hand_len = 0.108 * 1.75 * k
-        areas.append(BodyContactArea(
-            f"{side}_palm", f"{side}_hand",
-            _local(plan, f"{side}_hand", wjc + np.array([0.0, -sign * 0.02 * k, -0.5 * hand_len])),
-            z, sign * y, (hand_len, 0.05 * 1.75 * k)))
+        areas.append(
+            BodyContactArea(
+                f"{side}_palm",
+                f"{side}_hand",
+                _local(
+                    plan, f"{side}_hand", wjc + np.array([0.0, -sign * 0.02 * k, -0.5 * hand_len])
+                ),
+                z,
+                sign * y,
+                (hand_len, 0.05 * 1.75 * k),
+            )
+        )
         hjc = lm[f"{side}_HJC"]
-        areas.append(BodyContactArea(
-            f"{side}_hip", "pelvis",
-            _local(plan, "pelvis", hjc + np.array([0.10 * k, sign * 0.03 * k, 0.04 * k])),
-            z, -x, (0.1 * k, 0.1 * k)))
-        areas.append(BodyContactArea(
-            f"{side}_thigh", f"{side}_thigh",
-            _local(plan, f"{side}_thigh", hjc + np.array([0.075 * k, 0.0, -0.5 * L["thigh"]])),
-            z, -x, (0.2 * k, 0.1 * k)))
+        areas.append(
+            BodyContactArea(
+                f"{side}_hip",
+                "pelvis",
+                _local(plan, "pelvis", hjc + np.array([0.10 * k, sign * 0.03 * k, 0.04 * k])),
+                z,
+                -x,
+                (0.1 * k, 0.1 * k),
+            )
+        )
+        areas.append(
+            BodyContactArea(
+                f"{side}_thigh",
+                f"{side}_thigh",
+                _local(plan, f"{side}_thigh", hjc + np.array([0.075 * k, 0.0, -0.5 * L["thigh"]])),
+                z,
+                -x,
+                (0.2 * k, 0.1 * k),
+            )
+        )
     butt = rifle.points()["butt"]
     areas.append(BodyContactArea("rifle_butt", RIFLE_BODY, butt, z, x, (0.05, 0.05)))
     return areas
 
 
-def seed_point_positions(plan: BodyPlan, areas: list[BodyContactArea]) -> dict[str, tuple[str, NDArray[np.float64]]]:
+def seed_point_positions(
+    plan: BodyPlan, areas: list[BodyContactArea]
+) -> dict[str, tuple[str, NDArray[np.float64]]]:
     """Body and body-frame position of every seed point, by site name."""
     by_name = {a.name: a for a in areas}
     out: dict[str, tuple[str, NDArray[np.float64]]] = {}

@@ -61,7 +61,7 @@ class JointSpec(NamedTuple):
     range_deg: tuple[float, float]
     """Normal range of motion (AAOS)."""
     passive_range_deg: tuple[float, float]
-    """Passive (expanded) range, seed table 5.3; equal to the normal range where the seed is silent."""
+    """Passive (expanded) range, seed table 5.3; the normal range where the seed is silent."""
     torque_nm: tuple[float, float]
     """Strength of the reference man in the negative and positive directions (lower, upper)."""
     region: Region
@@ -75,19 +75,44 @@ def _mirror_axis(axis: tuple[float, float, float]) -> tuple[float, float, float]
 
 
 # name, body, axis (right side), range, passive range (None: same), torque (neg, pos), region
-_Row = tuple[str, str, tuple[float, float, float], tuple[float, float],
-             tuple[float, float] | None, tuple[float, float], Region]
+_Row = tuple[
+    str,
+    str,
+    tuple[float, float, float],
+    tuple[float, float],
+    tuple[float, float] | None,
+    tuple[float, float],
+    Region,
+]
 
 _SPINE: list[_Row] = []
-for _level, _body in (("lumbar", "abdomen_lower"), ("thoracolumbar", "abdomen_upper"),
-                      ("lower_thoracic", "thorax_lower"), ("upper_thoracic", "thorax_upper")):
+for _level, _body in (
+    ("lumbar", "abdomen_lower"),
+    ("thoracolumbar", "abdomen_upper"),
+    ("lower_thoracic", "thorax_lower"),
+    ("upper_thoracic", "thorax_upper"),
+):
     # AAOS thoracolumbar: flexion 80, extension 25, lateral bending 35, rotation 45; over 4 joints.
     _SPINE += [
         (f"{_level}_flexion", _body, (0, 1, 0), (-6.25, 20.0), None, (-200.0, 150.0), "trunk"),
-        (f"{_level}_lateral_bending", _body, (-1, 0, 0), (-8.75, 8.75), None, (-150.0, 150.0),
-         "trunk"),
-        (f"{_level}_axial_rotation", _body, (0, 0, 1), (-11.25, 11.25), None, (-80.0, 80.0),
-         "trunk"),
+        (
+            f"{_level}_lateral_bending",
+            _body,
+            (-1, 0, 0),
+            (-8.75, 8.75),
+            None,
+            (-150.0, 150.0),
+            "trunk",
+        ),
+        (
+            f"{_level}_axial_rotation",
+            _body,
+            (0, 0, 1),
+            (-11.25, 11.25),
+            None,
+            (-80.0, 80.0),
+            "trunk",
+        ),
     ]
 
 # AAOS cervical: flexion 45, extension 45, lateral bending 45, rotation 60.
@@ -100,31 +125,78 @@ _NECK: list[_Row] = [
 ]
 
 _ARM: list[_Row] = [
-    ("clavicle_elevation", "clavicle", (-1, 0, 0), (-10.0, 40.0), None, (-60.0, 80.0),
-     "upper_limb"),
-    ("clavicle_protraction", "clavicle", (0, 0, 1), (-25.0, 15.0), None, (-60.0, 60.0),
-     "upper_limb"),
-    ("shoulder_flexion", "upper_arm", (0, -1, 0), (-60.0, 180.0), None, (-100.0, 90.0),
-     "upper_limb"),
-    ("shoulder_abduction", "upper_arm", (-1, 0, 0), (-30.0, 180.0), None, (-100.0, 80.0),
-     "upper_limb"),
-    ("shoulder_internal_rotation", "upper_arm", (0, 0, 1), (-90.0, 70.0), None, (-45.0, 60.0),
-     "upper_limb"),
+    (
+        "clavicle_elevation",
+        "clavicle",
+        (-1, 0, 0),
+        (-10.0, 40.0),
+        None,
+        (-60.0, 80.0),
+        "upper_limb",
+    ),
+    (
+        "clavicle_protraction",
+        "clavicle",
+        (0, 0, 1),
+        (-25.0, 15.0),
+        None,
+        (-60.0, 60.0),
+        "upper_limb",
+    ),
+    (
+        "shoulder_flexion",
+        "upper_arm",
+        (0, -1, 0),
+        (-60.0, 180.0),
+        None,
+        (-100.0, 90.0),
+        "upper_limb",
+    ),
+    (
+        "shoulder_abduction",
+        "upper_arm",
+        (-1, 0, 0),
+        (-30.0, 180.0),
+        None,
+        (-100.0, 80.0),
+        "upper_limb",
+    ),
+    (
+        "shoulder_internal_rotation",
+        "upper_arm",
+        (0, 0, 1),
+        (-90.0, 70.0),
+        None,
+        (-45.0, 60.0),
+        "upper_limb",
+    ),
     ("elbow_flexion", "forearm", (0, -1, 0), (0.0, 150.0), None, (-60.0, 75.0), "upper_limb"),
     ("forearm_pronation", "forearm", (0, 0, 1), (-80.0, 80.0), None, (-12.0, 10.0), "upper_limb"),
     ("wrist_flexion", "hand", (1, 0, 0), (-70.0, 80.0), None, (-10.0, 15.0), "upper_limb"),
-    ("wrist_radial_deviation", "hand", (0, -1, 0), (-30.0, 20.0), None, (-12.0, 12.0),
-     "upper_limb"),
+    (
+        "wrist_radial_deviation",
+        "hand",
+        (0, -1, 0),
+        (-30.0, 20.0),
+        None,
+        (-12.0, 12.0),
+        "upper_limb",
+    ),
 ]
 
 _LEG: list[_Row] = [
-    ("hip_flexion", "thigh", (0, -1, 0), (-30.0, 120.0), (-30.0, 150.0), (-250.0, 170.0),
-     "lower_limb"),
+    (
+        "hip_flexion",
+        "thigh",
+        (0, -1, 0),
+        (-30.0, 120.0),
+        (-30.0, 150.0),
+        (-250.0, 170.0),
+        "lower_limb",
+    ),
     ("hip_abduction", "thigh", (-1, 0, 0), (-30.0, 45.0), None, (-120.0, 130.0), "lower_limb"),
-    ("hip_internal_rotation", "thigh", (0, 0, 1), (-45.0, 45.0), None, (-70.0, 60.0),
-     "lower_limb"),
-    ("knee_flexion", "shank", (0, 1, 0), (0.0, 135.0), (0.0, 160.0), (-250.0, 130.0),
-     "lower_limb"),
+    ("hip_internal_rotation", "thigh", (0, 0, 1), (-45.0, 45.0), None, (-70.0, 60.0), "lower_limb"),
+    ("knee_flexion", "shank", (0, 1, 0), (0.0, 135.0), (0.0, 160.0), (-250.0, 130.0), "lower_limb"),
     ("ankle_dorsiflexion", "foot", (0, -1, 0), (-50.0, 20.0), None, (-170.0, 50.0), "lower_limb"),
     ("ankle_inversion", "foot", (1, 0, 0), (-15.0, 35.0), None, (-30.0, 40.0), "lower_limb"),
     ("toe_flexion", "toes", (0, 1, 0), (-70.0, 45.0), (-90.0, 45.0), (-20.0, 30.0), "lower_limb"),

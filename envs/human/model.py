@@ -97,8 +97,9 @@ class HumanModel:
         return v
 
     @staticmethod
-    def a_to_pinocchio(qpos: NDArray[np.float64], qvel: NDArray[np.float64],
-                       qacc: NDArray[np.float64]) -> NDArray[np.float64]:
+    def a_to_pinocchio(
+        qpos: NDArray[np.float64], qvel: NDArray[np.float64], qacc: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """MuJoCo ``qacc`` to Pinocchio ``a``."""
         rot = _quat_to_rot(qpos[3:7])
         a = np.array(qacc, dtype=float)
@@ -107,7 +108,9 @@ class HumanModel:
         return a
 
     @staticmethod
-    def force_from_pinocchio(qpos: NDArray[np.float64], tau: NDArray[np.float64]) -> NDArray[np.float64]:
+    def force_from_pinocchio(
+        qpos: NDArray[np.float64], tau: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """Pinocchio generalised force to MuJoCo's (the base force into the world frame)."""
         out = np.array(tau, dtype=float)
         out[:3] = _quat_to_rot(qpos[3:7]) @ tau[:3]

@@ -90,9 +90,7 @@ class Rifle:
             )
         lo, hi = STOCK_LENGTH_RANGE_M
         if self.stock_length_m is not None and not lo <= self.stock_length_m <= hi:
-            raise InvalidRifle(
-                f"stock_length_m: {self.stock_length_m} m is outside {lo}..{hi} m"
-            )
+            raise InvalidRifle(f"stock_length_m: {self.stock_length_m} m is outside {lo}..{hi} m")
 
     @property
     def spec(self) -> RifleSpec:
@@ -102,7 +100,9 @@ class Rifle:
     @property
     def stock_length(self) -> float:
         """Length of pull in use, m."""
-        return self.spec.default_stock_length if self.stock_length_m is None else self.stock_length_m
+        return (
+            self.spec.default_stock_length if self.stock_length_m is None else self.stock_length_m
+        )
 
     def points(self) -> dict[str, NDArray[np.float64]]:
         """Named points in the rifle frame (m): butt, grip, sights, muzzle, holds."""
@@ -157,7 +157,9 @@ def _rod_x(mass: float, x0: float, x1: float, radius: float) -> Inertia:
     return Inertia(mass, np.array([0.5 * (x0 + x1), 0.0, 0.0]), np.diag([lon, trans, trans]))
 
 
-def _box(mass: float, center: tuple[float, float, float], size: tuple[float, float, float]) -> Inertia:
+def _box(
+    mass: float, center: tuple[float, float, float], size: tuple[float, float, float]
+) -> Inertia:
     """A solid box of full side lengths ``size``."""
     a, b, c = size
     diag = mass / 12.0 * np.array([b * b + c * c, a * a + c * c, a * a + b * b])

@@ -125,8 +125,13 @@ class BodyPlan:
 
 
 def _axial(
-    row: DeLevaSegment, mass_kg: float, length: float, start: NDArray[np.float64],
-    direction: NDArray[np.float64], axis: str = "z", com_share: float | None = None,
+    row: DeLevaSegment,
+    mass_kg: float,
+    length: float,
+    start: NDArray[np.float64],
+    direction: NDArray[np.float64],
+    axis: str = "z",
+    com_share: float | None = None,
 ) -> Inertia:
     """A table segment lying from ``start`` along ``direction``, in a frame with origin 0."""
     share = row.com_share if com_share is None else com_share
@@ -134,7 +139,9 @@ def _axial(
     return Inertia(row.mass_share * mass_kg, start + share * length * direction, inertia)
 
 
-def _part_of(whole: Inertia, mass: float, com: NDArray[np.float64], radii: NDArray[np.float64]) -> Inertia:
+def _part_of(
+    whole: Inertia, mass: float, com: NDArray[np.float64], radii: NDArray[np.float64]
+) -> Inertia:
     """A part of ``whole`` with given mass, centre and principal radii of gyration (m)."""
     return Inertia(mass, com, np.diag(mass * radii**2))
 
@@ -171,21 +178,33 @@ def build_body_plan(avatar: Avatar) -> BodyPlan:
     for j in JOINTS:
         joints_by_body.setdefault(j.body, []).append(j)
 
-    def add(name: str, parent: str | None, world_origin: NDArray[np.float64], inertia_world: Inertia,
-            segment: str) -> BodySpec:
+    def add(
+        name: str,
+        parent: str | None,
+        world_origin: NDArray[np.float64],
+        inertia_world: Inertia,
+        segment: str,
+    ) -> BodySpec:
         parent_origin = lm[f"body:{parent}"] if parent else np.zeros(3)
         lm[f"body:{name}"] = world_origin
-        body = BodySpec(name, parent, world_origin - parent_origin,
-                        inertia_world.translated(-world_origin), joints_by_body.get(name, []),
-                        segment=segment)
+        body = BodySpec(
+            name,
+            parent,
+            world_origin - parent_origin,
+            inertia_world.translated(-world_origin),
+            joints_by_body.get(name, []),
+            segment=segment,
+        )
         bodies[name] = body
         return body
 
     # Trunk: lower trunk is the pelvis; middle and upper trunk each in two halves.
     lower = _axial(table["lower_trunk"], m, length["lower_trunk"], lm["OMPH"], down)
     add("pelvis", None, lm["MIDH"], lower, "lower_trunk")
-    for seg, base, lo_name, hi_name in (("middle_trunk", lm["OMPH"], "abdomen_lower", "abdomen_upper"),
-                                         ("upper_trunk", lm["XYPH"], "thorax_lower", "thorax_upper")):
+    for seg, base, lo_name, hi_name in (
+        ("middle_trunk", lm["OMPH"], "abdomen_lower", "abdomen_upper"),
+        ("upper_trunk", lm["XYPH"], "thorax_lower", "thorax_upper"),
+    ):
         row, seg_len = table[seg], length[seg]
         whole = _axial(row, m, seg_len, base, up)
         lower_half, upper_half = split_along(whole, up, seg_len)
@@ -200,9 +219,12 @@ def build_body_plan(avatar: Avatar) -> BodyPlan:
     head_row, head_len = table["head"], length["head"]
     head_whole = _axial(head_row, m, head_len, lm["CERV"], up, com_share=1.0 - head_row.com_share)
     neck_len = NECK_SHARE * head_len
-    neck_part = _part_of(head_whole, NECK_MASS_SHARE * head_whole.mass,
-                         lm["CERV"] + up * 0.5 * neck_len,
-                         np.array([0.05, 0.05, 0.03]) * h / 1.75)
+    neck_part = _part_of(
+        head_whole,
+        NECK_MASS_SHARE * head_whole.mass,
+        lm["CERV"] + up * 0.5 * neck_len,
+        np.array([0.05, 0.05, 0.03]) * h / 1.75,
+    )
     head_part = remove_part(head_whole, neck_part)
     add("neck", "thorax_upper", lm["CERV"], neck_part, "head (neck part)")
     lm["C1"] = lm["CERV"] + up * neck_len
@@ -212,26 +234,49 @@ def build_body_plan(avatar: Avatar) -> BodyPlan:
     thorax_upper = bodies["thorax_upper"]
     arm_len = length["upper_arm"]
     for side, sign in (("right", -1.0), ("left", 1.0)):
-        sc = np.array([STERNOCLAVICULAR_FORWARD_SHARE * h, sign * STERNOCLAVICULAR_HALF_WIDTH_SHARE * h,
-                       STERNOCLAVICULAR_HEIGHT_SHARE * h])
+        sc = np.array(
+            [
+                STERNOCLAVICULAR_FORWARD_SHARE * h,
+                sign * STERNOCLAVICULAR_HALF_WIDTH_SHARE * h,
+                STERNOCLAVICULAR_HEIGHT_SHARE * h,
+            ]
+        )
         sjc = np.array([0.0, sign * SHOULDER_HALF_WIDTH_SHARE * h, SHOULDER_HEIGHT_SHARE * h])
         clav_end = np.array([0.0, sjc[1], sc[2]])  # acromioclavicular, above the joint centre
         clav_mass = CLAVICLE_MASS_SHARE * m_body
         clav_len = float(np.linalg.norm(clav_end - sc))
-        clav = Inertia(clav_mass, 0.5 * (sc + clav_end),
-                       np.diag(clav_mass * clav_len**2 * np.array([1 / 12, 0.01, 1 / 12])))
+        clav = Inertia(
+            clav_mass,
+            0.5 * (sc + clav_end),
+            np.diag(clav_mass * clav_len**2 * np.array([1 / 12, 0.01, 1 / 12])),
+        )
         tu_world = thorax_upper.inertia.translated(lm["body:thorax_upper"])
         thorax_upper.inertia = remove_part(tu_world, clav).translated(-lm["body:thorax_upper"])
         add(f"{side}_clavicle", "thorax_upper", sc, clav, "clavicle and scapula (from upper trunk)")
         lm[f"{side}_SJC"] = sjc
         lm[f"{side}_EJC"] = sjc + down * arm_len
         lm[f"{side}_WJC"] = lm[f"{side}_EJC"] + down * length["forearm"]
-        add(f"{side}_upper_arm", f"{side}_clavicle", sjc,
-            _axial(table["upper_arm"], m, arm_len, sjc, down), "upper_arm")
-        add(f"{side}_forearm", f"{side}_upper_arm", lm[f"{side}_EJC"],
-            _axial(table["forearm"], m, length["forearm"], lm[f"{side}_EJC"], down), "forearm")
-        add(f"{side}_hand", f"{side}_forearm", lm[f"{side}_WJC"],
-            _axial(table["hand"], m, length["hand"], lm[f"{side}_WJC"], down), "hand")
+        add(
+            f"{side}_upper_arm",
+            f"{side}_clavicle",
+            sjc,
+            _axial(table["upper_arm"], m, arm_len, sjc, down),
+            "upper_arm",
+        )
+        add(
+            f"{side}_forearm",
+            f"{side}_upper_arm",
+            lm[f"{side}_EJC"],
+            _axial(table["forearm"], m, length["forearm"], lm[f"{side}_EJC"], down),
+            "forearm",
+        )
+        add(
+            f"{side}_hand",
+            f"{side}_forearm",
+            lm[f"{side}_WJC"],
+            _axial(table["hand"], m, length["hand"], lm[f"{side}_WJC"], down),
+            "hand",
+        )
 
     # Legs.
     foot_len = length["foot"]
@@ -240,18 +285,31 @@ def build_body_plan(avatar: Avatar) -> BodyPlan:
         kjc = hjc + down * length["thigh"]
         ajc = kjc + down * length["shank"]
         lm[f"{side}_HJC"], lm[f"{side}_KJC"], lm[f"{side}_AJC"] = hjc, kjc, ajc
-        add(f"{side}_thigh", "pelvis", hjc, _axial(table["thigh"], m, length["thigh"], hjc, down),
-            "thigh")
-        add(f"{side}_shank", f"{side}_thigh", kjc,
-            _axial(table["shank"], m, length["shank"], kjc, down), "shank")
+        add(
+            f"{side}_thigh",
+            "pelvis",
+            hjc,
+            _axial(table["thigh"], m, length["thigh"], hjc, down),
+            "thigh",
+        )
+        add(
+            f"{side}_shank",
+            f"{side}_thigh",
+            kjc,
+            _axial(table["shank"], m, length["shank"], kjc, down),
+            "shank",
+        )
         heel = ajc + np.array([-HEEL_BEHIND_ANKLE_SHARE * foot_len, 0.0, -ankle_h])
         fwd = np.array([1.0, 0.0, 0.0])
         foot_whole = _axial(table["foot"], m, foot_len, heel + up * 0.4 * ankle_h, fwd, axis="x")
         mtp = heel + fwd * MTP_FROM_HEEL_SHARE * foot_len + up * MTP_HEIGHT_SHARE * ankle_h
         toe_len = (1.0 - MTP_FROM_HEEL_SHARE) * foot_len
-        toes = _part_of(foot_whole, TOE_MASS_SHARE * foot_whole.mass,
-                        mtp + fwd * 0.4 * toe_len + down * 0.3 * MTP_HEIGHT_SHARE * ankle_h,
-                        np.array([0.1, 0.25, 0.25]) * toe_len)
+        toes = _part_of(
+            foot_whole,
+            TOE_MASS_SHARE * foot_whole.mass,
+            mtp + fwd * 0.4 * toe_len + down * 0.3 * MTP_HEIGHT_SHARE * ankle_h,
+            np.array([0.1, 0.25, 0.25]) * toe_len,
+        )
         lm[f"{side}_HEEL"], lm[f"{side}_MTP"] = heel, mtp
         lm[f"{side}_TTIP"] = heel + fwd * foot_len
         add(f"{side}_foot", f"{side}_shank", ajc, remove_part(foot_whole, toes), "foot (rearfoot)")
@@ -267,8 +325,9 @@ def build_body_plan(avatar: Avatar) -> BodyPlan:
     return BodyPlan(bodies, landmarks, lengths, k_vert)
 
 
-def _apply_equipment(bodies: dict[str, BodySpec], avatar: Avatar,
-                     lm: dict[str, NDArray[np.float64]]) -> None:
+def _apply_equipment(
+    bodies: dict[str, BodySpec], avatar: Avatar, lm: dict[str, NDArray[np.float64]]
+) -> None:
     """Add armor and backpack masses to the bodies that carry them."""
     for piece in avatar.armor_pieces():
         for body_name, added in piece.added_mass_kg.items():
@@ -283,6 +342,9 @@ def _apply_equipment(bodies: dict[str, BodySpec], avatar: Avatar,
         centre = np.array([-0.20 * avatar.stature_m / 1.75, 0.0, 0.0])
         mass = avatar.backpack_kg
         a, b, c = size
-        pack = Inertia(mass, centre, np.diag(mass / 12 * np.array([b * b + c * c, a * a + c * c,
-                                                                    a * a + b * b])))
+        pack = Inertia(
+            mass,
+            centre,
+            np.diag(mass / 12 * np.array([b * b + c * c, a * a + c * c, a * a + b * b])),
+        )
         body.inertia = combine([body.inertia, pack])
