@@ -140,9 +140,50 @@ class SymbolicDynamics:
             ["tau"],
         )
         """``tau = f(q, qd, qdd, wrenches (6, nw), points (3, nw))``: ``(nv,)``."""
+        self._model = model
+        self._q = q
+        self._frames = frames
         positions = ca.horzcat(*[frames[self.last_link[b]][0] for b in range(1, model.nbody)])
         self.body_positions = ca.Function("body_positions", [q], [positions])
         """World positions of every body origin but the world's, ``(3, nbody - 1)``."""
+        total = float(sum(link.mass for link in self.links))
+        com = (
+            sum(
+                (
+                    link.mass * (frames[i][0] + frames[i][1] @ ca.DM(link.com))
+                    for i, link in enumerate(self.links)
+                    if link.mass > 0
+                ),
+                ca.SX.zeros(3),
+            )
+            / total
+        )
+        self.com = ca.Function("com", [q], [com])
+        """Whole-body centre of mass in the world, ``(3,)``."""
+        self.total_mass = total
+
+    def body_pose(self, q: Any, body: str) -> tuple[Any, Any]:
+        """World position ``(3,)`` and rotation ``(3, 3)`` of a body frame, symbolic in ``q``."""
+        frame = self.frame_function(body)
+        pos, rot = frame(q)
+        return pos, rot
+
+    def frame_function(self, body: str) -> ca.Function:
+        """``q -> (position (3,), rotation (3, 3))`` of a body frame in the world."""
+        i = self.last_link[self._model.body(body).id]
+        pos, rot = self._frames[i]
+        return ca.Function(f"frame_{body}", [self._q], [pos, rot])
+
+    def site_function(self, site: str) -> ca.Function:
+        """``q -> (position (3,), rotation (3, 3))`` of a site in the world."""
+        model = self._model
+        sid = model.site(site).id
+        i = self.last_link[int(model.site_bodyid[sid])]
+        pos, rot = self._frames[i]
+        site_rot = ca.DM(_quat_to_rot(model.site_quat[sid]))
+        return ca.Function(
+            f"site_{site}", [self._q], [pos + rot @ ca.DM(model.site_pos[sid]), rot @ site_rot]
+        )
 
     def _rnea(self, q: Any, qd: Any, qdd: Any, wrenches: Any, points: Any) -> tuple[Any, list]:
         links = self.links

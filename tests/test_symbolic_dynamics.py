@@ -213,3 +213,21 @@ def test_static_standing_needs_only_the_feet(setup):
     tau = np.asarray(dyn.inverse_dynamics(q, zero, zero, np.zeros((6, 2)), np.zeros((3, 2))))
     weight = human.mj_model.body_subtreemass[1] * 9.81
     np.testing.assert_allclose(tau[:3].ravel(), [0.0, 0.0, weight], rtol=1e-12, atol=1e-9)
+
+
+def test_site_kinematics_and_com_match_mujoco(setup):
+    human, dyn = setup
+    model = human.mj_model
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(5)
+    sites = ("rifle_front_sight", "left_toe_outer", "cyclopean_eye", "right_knee_area")
+    functions = {s: dyn.site_function(s) for s in sites}
+    for _ in range(4):
+        q, _, _ = _random(rng, model, dyn.nv)
+        data.qpos[:] = qpos_from_coordinates(q)
+        mujoco.mj_forward(model, data)
+        for site, f in functions.items():
+            pos, rot = (np.asarray(v) for v in f(q))
+            np.testing.assert_allclose(pos.ravel(), data.site(site).xpos, atol=1e-12)
+            np.testing.assert_allclose(rot, data.site(site).xmat.reshape(3, 3), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(dyn.com(q)).ravel(), data.subtree_com[1], atol=1e-12)
