@@ -46,20 +46,29 @@ POSITION_TOLERANCE_M = 0.005
 """Largest distance of a contact or attachment point from its target, m."""
 ANGLE_TOLERANCE_DEG = 1.0
 """Largest misalignment of the sight line and of contact normals, deg."""
+REFINE_FRACTION = 0.01
+"""The proximal rounds of :func:`solve_ik` go on while a toleranced error exceeds this share of
+its tolerance."""
+MIN_LENGTH_M = 1e-12
+"""Floor on lengths that are divided by (coincident points), m."""
 JOINT_RANGE_SLACK_RAD = 1e-9
 """Round-off allowed on a joint range when checking it, rad."""
-DEFAULT_POSTURE_WEIGHT = 0.03
-"""Weight of the rest-posture regulariser, per rad (a 1 rad deviation costs like 3 cm)."""
+DEFAULT_POSTURE_WEIGHT = 0.01
+"""Weight of the rest-posture regulariser, per rad (a 1 rad deviation costs like 1 cm)."""
 STANDING_TARGET_M = (10.0, 0.0, 1.5)
 """Default aiming target while standing, world frame, m."""
 KNEELING_TARGET_M = (10.0, 0.0, 1.0)
 """Default aiming target while kneeling, world frame, m."""
+EYE_RELIEF_M = 0.12
+"""Distance of the aiming eye behind the rear sight aperture, m (nose a few cm behind the
+charging handle, cheek on the stock)."""
 REFERENCE_STATURE_M = 1.75
 """Stature the pose offsets below are stated for; they scale with the avatar, m."""
 
-# Standing stance (seed sec. 5.3; FM 3-22.9): body bladed to the target, left foot forward.
+# Standing stance (seed sec. 5.3): body bladed to the target, left foot forward.
 STANDING_STANCE_YAW_DEG = -30.0
-"""Heading of the stance (pelvis forward) from the target line, deg (negative: to the right)."""
+"""Heading of the stance (pelvis forward) from the bearing of the target, deg (negative: to
+the right). All headings below are relative to that bearing, taken from the world origin."""
 STANDING_FOOT_SPACING_M = 0.36
 """Lateral distance between the sole centres, about shoulder width, m."""
 STANDING_LEFT_FOOT_LEAD_M = 0.18
@@ -69,7 +78,8 @@ STANDING_TOE_OUT_DEG = 10.0
 
 # Kneeling (seed sec. 5.4).
 KNEELING_LEFT_FOOT_YAW_DEG = -15.0
-"""Heading of the left foot from the target line, deg."""
+"""Heading of the left foot from the bearing of the target, deg; the left sole is centred on
+the world origin."""
 KNEELING_STANCE_YAW_DEG = -45.0
 """Initial heading of the pelvis from the target line (the seed's 45-degree angle), deg."""
 BUTTOCK_OFFSET_M = (-0.06, 0.0, -0.10)
@@ -78,9 +88,22 @@ pelvis frame, m."""
 KNEE_TOP_OFFSET_M = (0.06, 0.0, 0.03)
 """Top of the left knee (the patella when the thigh is level) from the knee joint centre, in
 the left thigh frame, m."""
+KNEELING_RIGHT_KNEE_M = (-0.33, -0.30)
+"""Where the right knee goes down, (forward, left) of the left sole centre in the pelvis-heading
+frame, m: under the right hip, the left shin about vertical ahead of it."""
+KNEELING_RIGHT_TOE_M = (-0.76, -0.30)
+"""Where the ball of the right foot goes down, same frame, m: a shank length behind the knee."""
+KNEELING_PELVIS_M = (-0.40, -0.10)
+"""Initial pelvis position, same frame, m."""
+KNEELING_PELVIS_HEIGHT_M = 0.30
+"""Initial pelvis height, m."""
+KNEELING_GUIDE_WEIGHT = 0.1
+"""Weight of the kneeling placement guides (knee, toes, pelvis heading and upright)."""
 KNEELING_SOFT_WEIGHT = 0.3
-"""Weight of the kneeling goals that need not be exact (buttock on heel, upright head)."""
-HEAD_UPRIGHT_WEIGHT = 0.05
+"""Weight of the buttock-on-heel goal of kneeling (met as nearly as the rest allows)."""
+BALANCE_WEIGHT = 0.3
+"""Weight of keeping the centre of mass over the middle of the supports (a goal, not exact)."""
+HEAD_UPRIGHT_WEIGHT = 0.2
 """Weight of keeping the head's long axis vertical."""
 LEFT_PALM_UP_WEIGHT = 0.05
 """Weight of turning the left palm up under the handguard."""
@@ -138,7 +161,7 @@ def point_jacobian(model: mujoco.MjModel, data: mujoco.MjData,
 
 def _unit(v: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``v / |v|`` and its derivative ``(I - u u^T) / |v|``: ``(3,)``, ``(3, 3)``."""
-    norm = float(np.linalg.norm(v))
+    norm = max(float(np.linalg.norm(v)), MIN_LENGTH_M)
     u = v / norm
     return u, (np.eye(3) - np.outer(u, u)) / norm
 
@@ -212,8 +235,31 @@ class PointCoincidence(Task):
 
 
 @dataclass(frozen=True)
+class PointDistance(Task):
+    """Two points of the model a given distance apart: ``|p - q| = distance``."""
+
+    point: PointRef = ""
+    other: PointRef = ""
+    distance: float = 0.0
+
+    def residual(self, model: mujoco.MjModel,
+                 data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
+        """``|p - q| - distance``, ``(1,)``."""
+        p, jp = point_jacobian(model, data, self.point)
+        q, jq = point_jacobian(model, data, self.other)
+        u, _ = _unit(p - q)
+        return np.array([np.linalg.norm(p - q) - self.distance]), (u @ (jp - jq))[None, :]
+
+    def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
+        """How far the distance is off, m."""
+        return float(abs(self.residual(model, data)[0][0]))
+
+
+@dataclass(frozen=True)
 class SiteAxis(Task):
     """A site's axis (in the site frame) along a world direction: ``R a = d``.
+
+    With ``body`` set instead of ``site``, the axis is in that body's frame.
 
     With ``components`` a subset of the world axes, only those components of ``R a - d`` count;
     e.g. axis ``y``, direction ``0``, components ``(2,)`` keeps the site's ``y`` level.
@@ -223,13 +269,20 @@ class SiteAxis(Task):
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
     components: tuple[int, ...] = (0, 1, 2)
+    body: str = ""
 
     def _world_axis(self, model: mujoco.MjModel,
                     data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
-        sid = _site_id(model, self.site)
-        axis = data.site_xmat[sid].reshape(3, 3) @ np.asarray(self.axis, dtype=float)
         jacr = np.zeros((3, model.nv))
-        mujoco.mj_jacSite(model, data, None, jacr, sid)
+        if self.body:
+            bid = _body_id(model, self.body)
+            rot = data.xmat[bid].reshape(3, 3)
+            mujoco.mj_jacBody(model, data, None, jacr, bid)
+        else:
+            sid = _site_id(model, self.site)
+            rot = data.site_xmat[sid].reshape(3, 3)
+            mujoco.mj_jacSite(model, data, None, jacr, sid)
+        axis = rot @ np.asarray(self.axis, dtype=float)
         # d(R a)/dt = omega x (R a) = -[R a]_x omega.
         skew = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
                          [-axis[1], axis[0], 0.0]])
@@ -300,6 +353,35 @@ class SightLine(Task):
         return max(_angle_deg(d, dirs[-1]) for d in dirs[:-1])
 
 
+@dataclass(frozen=True)
+class CenterOfMassOver(Task):
+    """The whole body's centre of mass over the mean of some points, on the ground plane.
+
+    Residual ``(c - mean_i p_i)[x, y]``, with ``c`` the centre of mass of the subtree of
+    ``body`` (the world: the whole model, rifle included).
+    """
+
+    points: tuple[PointRef, ...] = ()
+    body: str = "world"
+
+    def residual(self, model: mujoco.MjModel,
+                 data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
+        """Horizontal offset of the centre of mass from the points' mean, ``(2,)``."""
+        if not self.points:
+            raise InvalidTask(f"{self.name}: give at least one point")
+        bid = _body_id(model, self.body)
+        jac = np.zeros((3, model.nv))
+        mujoco.mj_jacSubtreeCom(model, data, jac, bid)
+        pj = [point_jacobian(model, data, p) for p in self.points]
+        mean = np.mean([p for p, _ in pj], axis=0)
+        jac_mean = np.mean([j for _, j in pj], axis=0)  # (3, nv)
+        return (data.subtree_com[bid] - mean)[:2], (jac - jac_mean)[:2]
+
+    def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
+        """Horizontal distance, m."""
+        return float(np.linalg.norm(self.residual(model, data)[0]))
+
+
 class IKResult(NamedTuple):
     """The outcome of :func:`solve_ik`."""
 
@@ -317,14 +399,30 @@ class IKResult(NamedTuple):
     """Residual evaluations used."""
 
 
-def _hinge_dofs(model: mujoco.MjModel) -> tuple[NDArray[np.int_], NDArray[np.int_]]:
-    """qpos and dof addresses of the hinge and slide joints: ``(nh,)``, ``(nh,)``."""
-    qadr, dadr = [], []
-    for j in range(model.njnt):
-        if model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
-            qadr.append(model.jnt_qposadr[j])
-            dadr.append(model.jnt_dofadr[j])
-    return np.asarray(qadr, dtype=int), np.asarray(dadr, dtype=int)
+_HINGE_TYPES = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+_FREE_TYPE = int(mujoco.mjtJoint.mjJNT_FREE)
+_BALL_TYPE = int(mujoco.mjtJoint.mjJNT_BALL)
+
+
+class _HingeLayout(NamedTuple):
+    """Where the one-dof joints sit: joint ids, qpos and dof addresses, ranges."""
+
+    joint_ids: NDArray[np.int_]  # (nh,)
+    qpos_adr: NDArray[np.int_]  # (nh,)
+    dof_adr: NDArray[np.int_]  # (nh,)
+    lower: FloatArray  # (nh,) rad or m, -inf where unlimited
+    upper: FloatArray  # (nh,)
+
+
+def _hinge_layout(model: mujoco.MjModel) -> _HingeLayout:
+    """Addresses and ranges of the hinge and slide joints (enum values compared as ints)."""
+    ids = np.array([j for j in range(model.njnt) if int(model.jnt_type[j]) in _HINGE_TYPES],
+                   dtype=int)
+    limited = model.jnt_limited[ids].astype(bool)
+    ranges = model.jnt_range[ids].reshape(-1, 2)  # (nh, 2)
+    return _HingeLayout(ids, model.jnt_qposadr[ids].astype(int), model.jnt_dofadr[ids].astype(int),
+                        np.where(limited, ranges[:, 0], -np.inf),
+                        np.where(limited, ranges[:, 1], np.inf))
 
 
 def _right_jacobian_so3(phi: FloatArray) -> FloatArray:
@@ -341,15 +439,9 @@ def joints_within_range(model: mujoco.MjModel, qpos: ArrayLike,
                         slack: float = JOINT_RANGE_SLACK_RAD) -> bool:
     """Whether every limited hinge of ``qpos`` is within its range."""
     q = np.asarray(qpos, dtype=float)
-    qadr, _ = _hinge_dofs(model)
-    jids = [j for j in range(model.njnt)
-            if model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
-    for j, a in zip(jids, qadr, strict=True):
-        if model.jnt_limited[j]:
-            lo, hi = model.jnt_range[j]
-            if not lo - slack <= q[a] <= hi + slack:
-                return False
-    return True
+    layout = _hinge_layout(model)
+    values = q[layout.qpos_adr]
+    return bool(np.all(values >= layout.lower - slack) and np.all(values <= layout.upper + slack))
 
 
 def evaluate_tasks(model: mujoco.MjModel, qpos: ArrayLike,
@@ -364,42 +456,92 @@ def evaluate_tasks(model: mujoco.MjModel, qpos: ArrayLike,
 
 def solve_ik(model: mujoco.MjModel, tasks: Sequence[Task], qpos0: ArrayLike,
              rest_qpos: ArrayLike | None = None,
-             posture_weight: float = DEFAULT_POSTURE_WEIGHT, max_nfev: int = 400,
-             tol: float = 1e-10) -> IKResult:
+             posture_weight: float = DEFAULT_POSTURE_WEIGHT, refinements: int = 3,
+             max_nfev: int = 400, tol: float = 1e-10) -> IKResult:
     """Find a ``qpos`` near ``qpos0`` that meets the tasks, every hinge within its range.
 
+    Two stages. First all tasks and the regulariser toward ``rest_qpos`` are solved together
+    (the goals without a tolerance shape the posture there). Then up to ``refinements``
+    proximal rounds solve the toleranced tasks alone, each regularised toward the previous
+    round's solution, which drives their residuals to zero where that is feasible while the
+    posture moves as little as it must; the rounds stop once every tolerance is met.
+
     Args:
-        model: the MuJoCo model (one free root joint at most, the rest hinges or slides).
+        model: the MuJoCo model (free and hinge or slide joints; no ball joints).
         tasks: the goals; each contributes ``weight * residual``.
         qpos0: initial guess ``(nq,)``; its hinges are clipped into range first.
         rest_qpos: posture the regulariser pulls the hinges toward; ``qpos0`` if ``None``.
         posture_weight: weight of the regulariser, per rad; 0 turns it off.
-        max_nfev: budget of residual evaluations.
+        refinements: most proximal rounds on the toleranced tasks (0: first stage only).
+        max_nfev: budget of residual evaluations per stage.
         tol: ``ftol``, ``xtol`` and ``gtol`` of ``least_squares``.
 
     Returns:
-        The solution with each task's error and whether all tolerances and ranges are met.
+        The best solution found, each task's error and whether all tolerances and ranges are
+        met (``success``); when a task cannot be met, ``errors`` says by how much.
     """
     if not tasks:
         raise InvalidTask("solve_ik needs at least one task")
+    names = [t.name for t in tasks]
+    if len(set(names)) != len(names):
+        raise InvalidTask(f"task names must be unique: {names}")
+    q0 = np.array(qpos0, dtype=float)
+    rest = q0 if rest_qpos is None else np.asarray(rest_qpos, dtype=float)
+    qpos, nfev = _least_squares_ik(model, tasks, q0, rest, posture_weight, max_nfev, tol)
+    result = _result(model, tasks, qpos, nfev)
+    hard = [t for t in tasks if t.tolerance is not None]
+    for _ in range(refinements):
+        if not hard or _violation(hard, result.errors, REFINE_FRACTION) == 0.0:
+            break
+        qpos, used = _least_squares_ik(model, hard, result.qpos, result.qpos, posture_weight,
+                                       max_nfev, tol)
+        nfev += used
+        candidate = _result(model, tasks, qpos, nfev)
+        if (_violation(hard, candidate.errors, REFINE_FRACTION)
+                >= _violation(hard, result.errors, REFINE_FRACTION)):
+            break
+        result = candidate
+    return result
+
+
+def _violation(tasks: Sequence[Task], errors: dict[str, float], fraction: float = 1.0) -> float:
+    """Sum of how far each error exceeds ``fraction`` of its tolerance, relative (0: all met)."""
+    return float(sum(max(0.0, errors[t.name] - fraction * t.tolerance) / t.tolerance
+                     for t in tasks if t.tolerance is not None))
+
+
+def _result(model: mujoco.MjModel, tasks: Sequence[Task], qpos: FloatArray,
+            nfev: int) -> IKResult:
+    errors = evaluate_tasks(model, qpos, tasks)
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    task_residual = float(np.linalg.norm(np.concatenate(
+        [t.weight * t.residual(model, data)[0] for t in tasks])))
+    in_range = joints_within_range(model, qpos)
+    met = all(t.tolerance is None or errors[t.name] <= t.tolerance for t in tasks)
+    return IKResult(qpos, task_residual, bool(met and in_range), errors, in_range, nfev)
+
+
+def _least_squares_ik(model: mujoco.MjModel, tasks: Sequence[Task], qpos0: FloatArray,
+                      rest_qpos: FloatArray, posture_weight: float, max_nfev: int,
+                      tol: float) -> tuple[FloatArray, int]:
+    """One bounded least-squares solve; returns ``qpos`` (hinges clipped) and evaluations."""
     nv = model.nv
-    qadr, dadr = _hinge_dofs(model)
-    hinge_ids = [j for j in range(model.njnt)
-                 if model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
-    limited = np.array([bool(model.jnt_limited[j]) for j in hinge_ids], dtype=bool)
-    ranges = np.array([model.jnt_range[j] for j in hinge_ids]).reshape(-1, 2)  # (nh, 2)
-    free_dofs = [(int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])) for j in range(model.njnt)
-                 if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
-    if any(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL for j in range(model.njnt)):
+    layout = _hinge_layout(model)
+    qadr, dadr = layout.qpos_adr, layout.dof_adr
+    lo_h, hi_h = layout.lower, layout.upper
+    if any(int(t) == _BALL_TYPE for t in model.jnt_type):
         raise InvalidTask("ball joints are not supported")
+    free_dofs = [(int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])) for j in range(model.njnt)
+                 if int(model.jnt_type[j]) == _FREE_TYPE]
 
     q0 = np.array(qpos0, dtype=float)
     for qa, _ in free_dofs:
         q0[qa + 3:qa + 7] /= np.linalg.norm(q0[qa + 3:qa + 7])
-    lo_h = np.where(limited, ranges[:, 0], -np.inf)
-    hi_h = np.where(limited, ranges[:, 1], np.inf)
     q0[qadr] = np.clip(q0[qadr], lo_h, hi_h)
-    rest = q0[qadr].copy() if rest_qpos is None else np.asarray(rest_qpos, float)[qadr]
+    rest = np.asarray(rest_qpos, dtype=float)[qadr]
 
     lower, upper = np.full(nv, -np.inf), np.full(nv, np.inf)
     lower[dadr] = lo_h - q0[qadr]
@@ -407,11 +549,10 @@ def solve_ik(model: mujoco.MjModel, tasks: Sequence[Task], qpos0: ArrayLike,
     # least_squares needs the start strictly inside the bounds.
     margin = 1e-10
     x_start = np.clip(np.zeros(nv), lower + margin, upper - margin)
-    x_start = np.where(lower < upper, x_start, 0.5 * (lower + upper))
 
     data = mujoco.MjData(model)
     weights = [t.weight for t in tasks]
-    cache: dict[str, object] = {}
+    cache: dict[str, FloatArray] = {}
 
     def qpos_of(x: FloatArray) -> FloatArray:
         q = q0.copy()
@@ -419,8 +560,8 @@ def solve_ik(model: mujoco.MjModel, tasks: Sequence[Task], qpos0: ArrayLike,
         return q
 
     def evaluate(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        if cache.get("x") is not None and np.array_equal(cache["x"], x):  # type: ignore[arg-type]
-            return cache["r"], cache["j"]  # type: ignore[return-value]
+        if "x" in cache and np.array_equal(cache["x"], x):
+            return cache["r"], cache["j"]
         data.qpos[:] = qpos_of(x)
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
@@ -437,7 +578,8 @@ def solve_ik(model: mujoco.MjModel, tasks: Sequence[Task], qpos0: ArrayLike,
         r_all = np.concatenate(rs)
         j_all = np.vstack(js)  # (m, nv) with respect to qvel
         for _, da in free_dofs:  # map the rotation block from body rate to x
-            j_all[:, da + 3:da + 6] = j_all[:, da + 3:da + 6] @ _right_jacobian_so3(x[da + 3:da + 6])
+            rot = slice(da + 3, da + 6)
+            j_all[:, rot] = j_all[:, rot] @ _right_jacobian_so3(x[rot])
         cache.update(x=x.copy(), r=r_all, j=j_all)
         return r_all, j_all
 
@@ -448,16 +590,7 @@ def solve_ik(model: mujoco.MjModel, tasks: Sequence[Task], qpos0: ArrayLike,
     qpos[qadr] = np.clip(qpos[qadr], lo_h, hi_h)
     for qa, _ in free_dofs:
         qpos[qa + 3:qa + 7] /= np.linalg.norm(qpos[qa + 3:qa + 7])
-    errors = evaluate_tasks(model, qpos, tasks)
-    data.qpos[:] = qpos
-    mujoco.mj_kinematics(model, data)
-    mujoco.mj_comPos(model, data)
-    task_residual = float(np.linalg.norm(np.concatenate(
-        [t.weight * t.residual(model, data)[0] for t in tasks])))
-    in_range = joints_within_range(model, qpos)
-    met = all(t.tolerance is None or errors[t.name] <= t.tolerance for t in tasks)
-    return IKResult(qpos, task_residual, bool(met and in_range), errors, in_range,
-                    int(solution.nfev))
+    return qpos, int(solution.nfev)
 
 
 # --- Named postures -------------------------------------------------------------------------
@@ -501,15 +634,18 @@ def _flat_on_ground(area_site: str, xy: tuple[float, float] | None,
 def aiming_tasks(target: tuple[float, float, float]) -> list[Task]:
     """The marksmanship goals of seed sec. 5.3.1 shared by every aiming posture.
 
-    Stock in the right shoulder pocket, sight alignment (cyclopean eye, rear sight and front
-    sight on the line to the target), left hand under the handguard, rifle not canted, head
-    upright as far as the cheek weld allows.
+    Stock in the right shoulder pocket; sight alignment (cyclopean eye, rear sight and front
+    sight on the line to the target, the eye :data:`EYE_RELIEF_M` behind the rear sight, which
+    also keeps the sight line from collapsing onto the eye); left hand under the handguard;
+    rifle not canted; head upright as far as the cheek weld allows.
     """
     return [
         PointCoincidence("butt_in_shoulder_pocket", 1.0, POSITION_TOLERANCE_M, "rifle_butt",
                          "right_shoulder_pocket"),
         SightLine("sight_line", 1.0, ANGLE_TOLERANCE_DEG,
                   ("cyclopean_eye", "rifle_rear_sight", "rifle_front_sight"), target),
+        PointDistance("eye_relief", 1.0, POSITION_TOLERANCE_M, "cyclopean_eye",
+                      "rifle_rear_sight", EYE_RELIEF_M),
         PointCoincidence("left_hand_on_handguard", 1.0, POSITION_TOLERANCE_M, "left_grasp",
                          "rifle_handguard"),
         SiteAxis("rifle_not_canted", 1.0, ANGLE_TOLERANCE_DEG, "rifle_rear_sight",
@@ -519,6 +655,23 @@ def aiming_tasks(target: tuple[float, float, float]) -> list[Task]:
         SiteAxis("left_palm_up", LEFT_PALM_UP_WEIGHT, None, "left_palm_area", (0.0, 0.0, 1.0),
                  (0.0, 0.0, -1.0)),
     ]
+
+
+def _target_bearing_deg(target: tuple[float, float, float]) -> float:
+    """Bearing of the target from the world origin (where the feet are placed), deg from +x."""
+    return float(np.degrees(np.arctan2(target[1], target[0])))
+
+
+def _vec3(v: FloatArray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _stance_to_world(xy: tuple[float, float], heading_deg: float, k: float) -> tuple[float, float]:
+    """A point given (forward, left) in a frame headed ``heading_deg``, scaled by ``k``."""
+    fwd = np.asarray(_yaw_dir(heading_deg))[:2]
+    left = np.array([-fwd[1], fwd[0]])
+    p = k * (xy[0] * fwd + xy[1] * left)
+    return (float(p[0]), float(p[1]))
 
 
 def _root_qpos(human: HumanModel, height_m: float, yaw_deg: float) -> FloatArray:
@@ -570,7 +723,7 @@ def standing_tasks(human: HumanModel,
                    target: tuple[float, float, float] = STANDING_TARGET_M) -> list[Task]:
     """Goals of aiming while standing: both soles flat, left foot forward, plus aiming."""
     k = _stature_ratio(human)
-    heading = STANDING_STANCE_YAW_DEG
+    heading = _target_bearing_deg(target) + STANDING_STANCE_YAW_DEG
     fwd = np.asarray(_yaw_dir(heading))[:2]
     left = np.array([-fwd[1], fwd[0]])
     half = 0.5 * np.array([STANDING_LEFT_FOOT_LEAD_M, STANDING_FOOT_SPACING_M]) * k
@@ -582,6 +735,8 @@ def standing_tasks(human: HumanModel,
         + _flat_on_ground("right_sole_area", (float(right_xy[0]), float(right_xy[1])),
                           heading - STANDING_TOE_OUT_DEG)
         + aiming_tasks(target)
+        + [CenterOfMassOver("balance", BALANCE_WEIGHT, None,
+                            ("left_sole_area", "right_sole_area"))]
     )
 
 
@@ -590,7 +745,8 @@ def standing_aim_pose(human: HumanModel,
     """Aiming while standing (seed sec. 5.3): the posture, its goals and how well they are met."""
     tasks = standing_tasks(human, target)
     rest = human.standing_qpos()
-    q0 = _set_joints(_root_qpos(human, rest[2], STANDING_STANCE_YAW_DEG), AIMING_ARMS_DEG)
+    heading = _target_bearing_deg(target) + STANDING_STANCE_YAW_DEG
+    q0 = _set_joints(_root_qpos(human, rest[2], heading), AIMING_ARMS_DEG)
     result = solve_ik(human.mj_model, tasks, q0, rest_qpos=rest)
     return Pose("standing_aim", result.qpos, tuple(tasks), result,
                 {"head_tilt_deg": _head_tilt_deg(human, result.qpos)})
@@ -609,14 +765,27 @@ def kneeling_tasks(human: HumanModel,
     m = human.mj_model
     hip = m.body_pos[_body_id(m, "right_thigh")]  # right hip joint centre in the pelvis frame
     knee = m.body_pos[_body_id(m, "left_shank")]  # left knee joint centre in the thigh frame
-    buttock = BodyPoint("pelvis", tuple(float(v) for v in hip + k * np.asarray(BUTTOCK_OFFSET_M)))
-    knee_top = BodyPoint("left_thigh",
-                         tuple(float(v) for v in knee + k * np.asarray(KNEE_TOP_OFFSET_M)))
+    buttock = BodyPoint("pelvis", _vec3(hip + k * np.asarray(BUTTOCK_OFFSET_M)))
+    knee_top = BodyPoint("left_thigh", _vec3(knee + k * np.asarray(KNEE_TOP_OFFSET_M)))
+    bearing = _target_bearing_deg(target)
+    heading = bearing + KNEELING_STANCE_YAW_DEG
+    knee_xy = _stance_to_world(KNEELING_RIGHT_KNEE_M, heading, k)
+    toe_xy = _stance_to_world(KNEELING_RIGHT_TOE_M, heading, k)
     return (
-        _flat_on_ground("left_sole_area", (0.0, 0.0), KNEELING_LEFT_FOOT_YAW_DEG)
+        _flat_on_ground("left_sole_area", (0.0, 0.0), bearing + KNEELING_LEFT_FOOT_YAW_DEG)
         + [PointTarget("right_knee_on_ground", 1.0, POSITION_TOLERANCE_M, "right_knee_area",
                        (0.0, 0.0, 0.0), (2,))]
         + _flat_on_ground("right_toe_area", None, None)
+        + [PointTarget("right_knee_placement", KNEELING_GUIDE_WEIGHT, None, "right_knee_area",
+                       (knee_xy[0], knee_xy[1], 0.0), (0, 1)),
+           PointTarget("right_toe_placement", KNEELING_GUIDE_WEIGHT, None, "right_toe_area",
+                       (toe_xy[0], toe_xy[1], 0.0), (0, 1)),
+           SiteAxis("pelvis_heading", KNEELING_GUIDE_WEIGHT, None, "", (1.0, 0.0, 0.0),
+                    _yaw_dir(heading), (0, 1), body="pelvis"),
+           SiteAxis("pelvis_upright", KNEELING_GUIDE_WEIGHT, None, "", (0.0, 0.0, 1.0),
+                    (0.0, 0.0, 1.0), body="pelvis"),
+           CenterOfMassOver("balance", BALANCE_WEIGHT, None,
+                            ("left_sole_area", "right_knee_area", "right_toe_area"))]
         + [PointCoincidence("left_elbow_on_left_knee", 1.0, POSITION_TOLERANCE_M,
                             "left_elbow_area", knee_top),
            PointCoincidence("buttock_on_right_heel", KNEELING_SOFT_WEIGHT, None, buttock,
@@ -629,8 +798,11 @@ def kneeling_aim_pose(human: HumanModel,
                       target: tuple[float, float, float] = KNEELING_TARGET_M) -> Pose:
     """Aiming while kneeling (seed sec. 5.4): the posture, its goals and how well they are met."""
     tasks = kneeling_tasks(human, target)
-    q0 = _set_joints(_root_qpos(human, 0.35 * _stature_ratio(human), KNEELING_STANCE_YAW_DEG),
+    k = _stature_ratio(human)
+    heading = _target_bearing_deg(target) + KNEELING_STANCE_YAW_DEG
+    q0 = _set_joints(_root_qpos(human, KNEELING_PELVIS_HEIGHT_M * k, heading),
                      {**AIMING_ARMS_DEG, **KNEELING_LEGS_DEG})
+    q0[:2] = _stance_to_world(KNEELING_PELVIS_M, heading, k)
     rest = _set_joints(human.standing_qpos(), KNEELING_LEGS_DEG)
     result = solve_ik(human.mj_model, tasks, q0, rest_qpos=rest)
     return Pose("kneeling_aim", result.qpos, tuple(tasks), result,
