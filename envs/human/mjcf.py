@@ -300,6 +300,12 @@ def build_mjcf(avatar: Avatar | None = None, rifle: Rifle | None = None) -> str:
         _site(
             elements[f"{side}_hand"], f"{side}_grasp", np.array([0.0, -sign * 0.02 * k, -0.08 * k])
         )
+        knee_top = lm[f"{side}_KJC"] + np.array([0.06 * k, 0.0, 0.02 * k])
+        _site(
+            elements[f"{side}_thigh"],
+            f"{side}_knee_top",
+            knee_top - plan.world_position(f"{side}_thigh"),
+        )
         sjc = lm[f"{side}_SJC"] - plan.world_position(f"{side}_clavicle")
         _site(
             elements[f"{side}_clavicle"],

@@ -1,0 +1,85 @@
+"""Tasks as data: duration, contact schedule, aiming requirement and default target.
+
+A task names the contact areas (of :mod:`predyn.envs.human.contact_areas`) that are on the
+ground in each phase of the motion. An area that is on the ground is fixed there: its centre
+does not move and its normal points up for as long as it stays in contact (seed tables 4.1-4.3,
+5.2, 5.4, 5.5). Times are shares of the task's duration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class InvalidTask(ValueError):
+    """A task or one of its options is wrong; the message names it and what is allowed."""
+
+
+@dataclass(frozen=True)
+class ContactPhase:
+    """Areas on the ground from ``start`` to ``end`` (shares of the duration)."""
+
+    start: float
+    end: float
+    areas: tuple[str, ...]
+    label: str = ""
+    """The seed's name of the stage, e.g. ``"(b) left foot only"``."""
+
+
+@dataclass(frozen=True)
+class Touch:
+    """Two sites that must meet at the end of the motion (e.g. left elbow on left knee)."""
+
+    site_a: str
+    site_b: str
+    max_distance_m: float = 0.02
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One motion task of the seed."""
+
+    name: str
+    description: str
+    duration_s: float
+    phases: tuple[ContactPhase, ...]
+    aim: bool = True
+    """Final-frame aiming constraints (shoulder at the butt, eye on the sight line, target)."""
+    touches: tuple[Touch, ...] = ()
+    default_target: tuple[float, float, float] = (10.0, 0.0, 1.4)
+    """Target in the world, m; the avatar starts facing +x."""
+    foot_area: str = "left_sole"
+    """The area whose direction on the ground gives the natural point of aim angle."""
+    start: str = "standing"
+    """``standing``: the motion starts from the standing posture (only the heading is free);
+    ``free``: the start posture is predicted too (static, with the first phase's contacts)."""
+    n_control: int = 8
+    n_nodes: int = 16
+
+    def areas_at(self, share: float) -> tuple[str, ...]:
+        """Areas on the ground at a time share in [0, 1] (phases are half-open but the last)."""
+        for i, phase in enumerate(self.phases):
+            last = i == len(self.phases) - 1
+            if phase.start <= share < phase.end or (last and share <= phase.end):
+                return phase.areas
+        raise InvalidTask(f"{self.name}: no contact phase covers t/T = {share:.3f}")
+
+    def all_areas(self) -> tuple[str, ...]:
+        """Every area that is on the ground at some time, in first-use order."""
+        seen: dict[str, None] = {}
+        for phase in self.phases:
+            for area in phase.areas:
+                seen.setdefault(area, None)
+        return tuple(seen)
+
+    def contact_matrix(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """``(n_nodes, n_areas)`` booleans: which of :meth:`all_areas` touch at each node."""
+        areas = self.all_areas()
+        out = np.zeros((len(times), len(areas)), dtype=bool)
+        for k, t in enumerate(times):
+            active = self.areas_at(float(t) / self.duration_s)
+            out[k] = [a in active for a in areas]
+        return out
