@@ -21,8 +21,10 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 demo: $(VENV)/.installed
 	$(BIN)/predyn demo --out $(OUT)
 
+# One BLAS thread per process: the small dense problems of the tests run slower, not faster,
+# with OpenBLAS threads on a 2-core machine.
 test: $(VENV)/.installed
-	$(BIN)/python -m pytest -q
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
 lint: $(VENV)/.installed
 	$(BIN)/ruff check predyn envs optim rl tests benchmarks
