@@ -12,8 +12,9 @@ SUBCOMMANDS = sorted(build_parser()._subparsers._group_actions[0].choices)  # no
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "predyn", *args], capture_output=True, text=True,
-                          timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "predyn", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 @pytest.mark.parametrize("command", SUBCOMMANDS)
