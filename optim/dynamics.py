@@ -20,6 +20,7 @@ External wrenches act on bodies as ``[F; M]`` in the world frame about a stated 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -185,7 +186,66 @@ class SymbolicDynamics:
             f"site_{site}", [self._q], [pos + rot @ ca.DM(model.site_pos[sid]), rot @ site_rot]
         )
 
-    def _rnea(self, q: Any, qd: Any, qdd: Any, wrenches: Any, points: Any) -> tuple[Any, list]:
+    def _site_pose(self, world: list[tuple[Any, Any]], site: str) -> tuple[Any, Any]:
+        model = self._model
+        sid = model.site(site).id
+        pos, rot = world[self.last_link[int(model.site_bodyid[sid])]]
+        return pos + rot @ ca.DM(model.site_pos[sid]), rot @ ca.DM(
+            _quat_to_rot(model.site_quat[sid])
+        )
+
+    def node_function(self, area_sites: tuple[str, ...], sites: tuple[str, ...]) -> ca.Function:
+        """Torques and site poses at one time node, from one kinematic pass.
+
+        ``(q, qd, qdd, local (6, n_areas)) -> (tau (nv,), pos (3, n_sites), rot (9, n_sites))``:
+        ``local`` holds the contact wrench of each area site in the site's frame about its
+        origin; ``rot`` holds each site's world rotation, column-major.
+        """
+        model = self._model
+        q, qd, qdd = (ca.SX.sym(n, self.nv) for n in ("q", "qd", "qdd"))
+        local = ca.SX.sym("local", 6, max(1, len(area_sites)))
+        bodies = [int(model.site_bodyid[model.site(s).id]) for s in area_sites]
+        poses: dict[str, tuple[Any, Any]] = {}
+
+        def external(world: list[tuple[Any, Any]]) -> tuple[Any, Any]:
+            for s in (*area_sites, *sites):
+                poses[s] = self._site_pose(world, s)
+            wrenches, points = [], []
+            for slot, s in enumerate(area_sites):
+                pos, rot = poses[s]
+                wrenches.append(ca.vertcat(rot @ local[:3, slot], rot @ local[3:, slot]))
+                points.append(pos)
+            if not area_sites:
+                return ca.SX.zeros(6, 1), ca.SX.zeros(3, 1)
+            return ca.horzcat(*wrenches), ca.horzcat(*points)
+
+        tau, _ = self._rnea(q, qd, qdd, None, None, bodies=bodies, external=external)
+        pos = ca.horzcat(*[poses[s][0] for s in sites]) if sites else ca.SX.zeros(3, 0)
+        rot = ca.horzcat(*[ca.vec(poses[s][1]) for s in sites]) if sites else ca.SX.zeros(9, 0)
+        return ca.Function(
+            "node",
+            [q, qd, qdd, local],
+            [tau, pos, rot],
+            ["q", "qd", "qdd", "local"],
+            ["tau", "pos", "rot"],
+        )
+
+    def _rnea(
+        self,
+        q: Any,
+        qd: Any,
+        qdd: Any,
+        wrenches: Any,
+        points: Any,
+        bodies: list[int] | None = None,
+        external: Callable[[list[tuple[Any, Any]]], tuple[Any, Any]] | None = None,
+    ) -> tuple[Any, list]:
+        """Recursive Newton-Euler with external wrenches on ``bodies``.
+
+        ``bodies`` defaults to the constructor's ``wrench_bodies``. With ``external``, the
+        wrenches and their points are computed from the world frames of the forward pass, so a
+        site's pose is not built twice.
+        """
         links = self.links
         n = len(links)
         dof_of = {link_index: k for k, link_index in enumerate(self.dof_links)}
@@ -243,7 +303,9 @@ class SymbolicDynamics:
             f = link.mass * (a + ca.cross(dw, c) + ca.cross(w, ca.cross(w, c)))
             t = inertia @ dw + ca.cross(w, inertia @ w) + ca.cross(c, f)
             force[i], torque[i] = f, t
-        for slot, body in enumerate(self.wrench_body_ids):
+        if external is not None:
+            wrenches, points = external(world)
+        for slot, body in enumerate(self.wrench_body_ids if bodies is None else bodies):
             i = self.last_link[body]
             origin, rot = world[i]
             f_ext = wrenches[0:3, slot]

@@ -3,6 +3,7 @@
 Subcommands:
   avatars   list the built-in avatars and armor pieces
   model     write the MJCF of an avatar with its rifle and summarise it
+  solve     predict a motion by optimisation (aim, kneel)
   demo      build the default avatar, write its MJCF, pictures and a rerun recording
 """
 
@@ -14,6 +15,8 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
 
 from predyn.envs.human.avatar import (
     Avatar,
@@ -135,6 +138,80 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _azimuth(value: str) -> float | None:
+    if value == "free":
+        return None
+    try:
+        return float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"azimuth must be 'free' or an angle in degrees, got {value!r}"
+        ) from None
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from predyn.envs.human.model import HumanModel
+    from predyn.envs.tasks import InvalidTask
+    from predyn.optim.predict import UnreachableTarget, predict
+    from predyn.optim.problem import SolverConfig
+
+    avatar, rifle = _avatar_and_rifle(args)
+    config = SolverConfig(
+        contact=args.contact,
+        azimuth_deg=args.azimuth,
+        mu=args.mu,
+        max_iter=args.max_iter,
+        print_level=0 if args.quiet else 5,
+    )
+    out = Path(args.out)
+    try:
+        result = predict(
+            args.task,
+            HumanModel(avatar, rifle),
+            None if args.target is None else np.asarray(args.target),
+            config,
+            out,
+            progress=print,
+        )
+    except (UnreachableTarget, InvalidTask) as err:
+        print(f"predyn solve: error: {err}", file=sys.stderr)
+        return 2
+    report = result.report
+    print(
+        json.dumps(
+            {
+                k: report[k]
+                for k in (
+                    "task",
+                    "npoa_angle_deg",
+                    "aim_error_deg",
+                    "effort",
+                    "discomfort",
+                    "peak_torque",
+                    "min_ncm_margin",
+                    "max_friction_ratio",
+                    "ncm_violation_max",
+                    "solver_status",
+                    "iterations",
+                    "solve_seconds",
+                )
+            },
+            indent=2,
+        )
+    )
+    for label, path in result.paths.items():
+        print(f"  {label:<14} {path}")
+    if not result.solution.success:
+        print(
+            f"predyn solve: error: no motion meets the constraints ({result.solution.status}, "
+            f"largest violation {result.solution.max_violation:.2e}); the last iterate is in "
+            f"{out}",
+            file=sys.stderr,
+        )
+        return 3
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``predyn`` tool."""
     parser = argparse.ArgumentParser(
@@ -158,6 +235,41 @@ def build_parser() -> argparse.ArgumentParser:
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/model.xml", help="MJCF file to write")
     p.set_defaults(func=_cmd_model)
+
+    p = sub.add_parser(
+        "solve",
+        help="predict a motion by optimisation (IPOPT)",
+        description="Predict a motion with the predictive-dynamics solver and "
+        "write reference.npz, report.json, plots and motion.rrd.",
+    )
+    p.add_argument("task", choices=("aim", "kneel"), help="aim (standing) or kneel (then aim)")
+    p.add_argument(
+        "--target",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="target in the world, m (default: the task's)",
+    )
+    p.add_argument(
+        "--azimuth",
+        type=_azimuth,
+        default=None,
+        metavar="free|DEG",
+        help="left foot to the right of the target line: free (optimised, the "
+        "natural point of aim) or fixed in degrees",
+    )
+    p.add_argument(
+        "--contact",
+        choices=("ncm",),
+        default="ncm",
+        help="contact model: ncm (wrenches as variables)",
+    )
+    p.add_argument("--mu", type=float, default=0.8, help="ground friction coefficient")
+    p.add_argument("--max-iter", type=int, default=1500, help="IPOPT iteration limit")
+    p.add_argument("--quiet", action="store_true", help="no IPOPT iteration log")
+    _add_avatar_arguments(p)
+    p.add_argument("--out", default="results/solve", help="output folder")
+    p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser(
         "demo",

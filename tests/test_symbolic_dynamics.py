@@ -231,3 +231,26 @@ def test_site_kinematics_and_com_match_mujoco(setup):
             np.testing.assert_allclose(pos.ravel(), data.site(site).xpos, atol=1e-12)
             np.testing.assert_allclose(rot, data.site(site).xmat.reshape(3, 3), atol=1e-12)
         np.testing.assert_allclose(np.asarray(dyn.com(q)).ravel(), data.subtree_com[1], atol=1e-12)
+
+
+def test_node_function_matches_separate_functions(setup):
+    human, dyn = setup
+    rng = np.random.default_rng(6)
+    q, qd, qdd = _random(rng, human.mj_model, dyn.nv)
+    areas = ("right_sole_area", "left_toe_area")
+    sites = ("rifle_rear_sight", "right_knee")
+    node = dyn.node_function(areas, sites)
+    local = rng.normal(size=(6, 2)) * 50
+    tau, pos, rot = (np.asarray(v) for v in node(q, qd, qdd, local))
+    wrenches, points = np.zeros((6, 2)), np.zeros((3, 2))
+    for slot, site in enumerate(areas):
+        p, r = (np.asarray(v) for v in dyn.site_function(site)(q))
+        wrenches[:3, slot], wrenches[3:, slot] = r @ local[:3, slot], r @ local[3:, slot]
+        points[:, slot] = p.ravel()
+    # The fixture's wrench bodies are right_foot and left_toes: the bodies of these sites.
+    expected = np.asarray(dyn.inverse_dynamics(q, qd, qdd, wrenches, points)).ravel()
+    np.testing.assert_allclose(tau.ravel(), expected, atol=1e-9)
+    for slot, site in enumerate(sites):
+        p, r = (np.asarray(v) for v in dyn.site_function(site)(q))
+        np.testing.assert_allclose(pos[:, slot], p.ravel(), atol=1e-12)
+        np.testing.assert_allclose(rot[:, slot].reshape(3, 3, order="F"), r, atol=1e-12)

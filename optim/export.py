@@ -1,0 +1,160 @@
+"""From a solution to a reference file and its contact figures (NCM, friction, margins)."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from predyn.envs.contact import (
+    ContactArea,
+    NonCoplanarAreas,
+    friction_constraint,
+    ncm_constraint,
+    stability_margins,
+    torsion_constraint,
+)
+from predyn.envs.contact import zmp as zmp_point
+from predyn.envs.reference import MARGIN_NAMES, Reference, describe
+from predyn.optim.dynamics import euler_rate_matrix
+from predyn.optim.problem import PredictiveProblem
+from predyn.optim.solve import Solution
+
+
+class ContactFigures(NamedTuple):
+    """How well the contact wrenches of a motion meet the seed's constraints."""
+
+    min_ncm_margin_m: float
+    """Smallest signed distance of an NCM point inside its area, m (negative: outside)."""
+    max_friction_ratio: float
+    """Largest ``|F_t| / F_n`` over active areas and nodes (to compare with mu)."""
+    ncm_violation_max: float
+    """Largest violation of the linear NCM, friction and torsion rows, in N."""
+    torsion_satisfied: bool
+    """Whether eq. 7.8.6 (exact torsion bound) holds everywhere."""
+    margins: NDArray[np.float64]  # (N, 10), N and N m
+    zmp: NDArray[np.float64]  # (N, 3), nan where the areas are not coplanar and horizontal
+    ncm_points: NDArray[np.float64]  # (N, n_areas, 3), nan where the area is off the ground
+
+
+def world_areas(problem: PredictiveProblem, qpos: NDArray[np.float64]) -> list[ContactArea]:
+    """Every contact area of the task placed where the body puts it at ``qpos``."""
+    model = problem.human.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    areas = []
+    for area in problem.body_areas:
+        site = data.site(f"{area.name}_area")
+        rot = site.xmat.reshape(3, 3)
+        areas.append(
+            ContactArea.rectangle(
+                center=tuple(site.xpos),
+                size=area.size,
+                normal=tuple(rot[:, 2]),
+                axis=tuple(rot[:, 0]),
+                mu=problem.config.mu,
+                name=area.name,
+            )
+        )
+    return areas
+
+
+def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFigures:
+    """NCM, friction and torsion checks, the ten margins and the ZMP at every node."""
+    n_nodes, n_areas = solution.active.shape
+    margins = np.full((n_nodes, len(MARGIN_NAMES)), np.nan)
+    zmp = np.full((n_nodes, 3), np.nan)
+    points = np.full((n_nodes, n_areas, 3), np.nan)
+    min_margin, max_ratio, worst, torsion_ok = np.inf, 0.0, 0.0, True
+    model = problem.human.mj_model
+    data = mujoco.MjData(model)
+    for k in range(n_nodes):
+        areas = world_areas(problem, solution.qpos[k])
+        active = [a for a in range(n_areas) if solution.active[k, a]]
+        if not active:
+            continue
+        data.qpos[:] = solution.qpos[k]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        com = data.subtree_com[1].copy()
+        ige = np.zeros(6)
+        for a in active:
+            w = solution.wrenches[k, a]
+            area = areas[a]
+            ige[:3] -= w[:3]
+            ige[3:] -= w[3:] + np.cross(area.center - com, w[:3])
+            ncm = ncm_constraint(area, w)
+            points[k, a] = ncm.point
+            min_margin = min(min_margin, ncm.signed_distance)
+            max_ratio = max(max_ratio, friction_constraint(area, w).ratio)
+            torsion_ok &= torsion_constraint(area, w).satisfied
+            rows = np.asarray(area.constraint_matrix) @ area.to_local(w)
+            worst = max(worst, float(np.max(-rows, initial=0.0)))
+        margins[k] = stability_margins(ige, com, [areas[a] for a in active]).as_array()
+        try:
+            zmp[k] = zmp_point(ige, com, [areas[a] for a in active])
+        except (NonCoplanarAreas, ValueError):
+            pass  # the ZMP is defined only for coplanar areas (sec. 3.2)
+    return ContactFigures(
+        float(min_margin), float(max_ratio), float(worst), bool(torsion_ok), margins, zmp, points
+    )
+
+
+def mujoco_velocities(
+    q: NDArray[np.float64], qd: NDArray[np.float64], qdd: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """MuJoCo ``qvel`` and ``qacc`` from solver coordinates (Euler base) and their rates."""
+    qvel, qacc = qd.copy(), qdd.copy()
+    e = euler_rate_matrix(q[3:6])
+    h = 1e-6
+    e_dot = (euler_rate_matrix(q[3:6] + h * qd[3:6]) - euler_rate_matrix(q[3:6] - h * qd[3:6])) / (
+        2 * h
+    )
+    qvel[3:6] = e @ qd[3:6]
+    qacc[3:6] = e @ qdd[3:6] + e_dot @ qd[3:6]
+    return qvel, qacc
+
+
+def to_reference(
+    problem: PredictiveProblem,
+    solution: Solution,
+    figures: ContactFigures,
+    extra: dict[str, Any] | None = None,
+) -> Reference:
+    """The solution as a reference file in MuJoCo's conventions."""
+    vel = [
+        mujoco_velocities(q, qd, qdd)
+        for q, qd, qdd in zip(solution.q, solution.qd, solution.qdd, strict=True)
+    ]
+    solver = {
+        "status": solution.status,
+        "success": solution.success,
+        "iterations": solution.iterations,
+        "solve_seconds": solution.seconds,
+        "objective": solution.objective,
+        "effort": solution.effort,
+        "discomfort": solution.discomfort,
+        "max_violation": solution.max_violation,
+        "contact": problem.config.contact,
+        "mu": problem.config.mu,
+        "azimuth_deg": problem.config.azimuth_deg,
+    } | (extra or {})
+    return Reference(
+        task=problem.task.name,
+        times=solution.times,
+        qpos=solution.qpos,
+        qvel=np.array([v[0] for v in vel]),
+        qacc=np.array([v[1] for v in vel]),
+        tau=solution.tau,
+        area_names=solution.area_names,
+        wrenches=solution.wrenches,
+        active=solution.active,
+        margins=figures.margins,
+        target=problem.target,
+        avatar=describe(problem.human.avatar),
+        rifle=describe(problem.human.rifle),
+        solver=solver,
+    )

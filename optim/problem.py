@@ -1,0 +1,538 @@
+"""Predictive dynamics as a nonlinear program: transcription, costs and constraints (ch. 5).
+
+Design variables (seed tables 5.4, 5.5, and the NCM method of ch. 9):
+
+- cubic B-spline control points of all 55 coordinates (:mod:`predyn.optim.bspline`; the free
+  base as position and Z-Y-X Euler angles, :mod:`predyn.optim.dynamics`);
+- the contact wrench of every area on the ground at every time node, in the area's local frame
+  about its centre, scaled by body weight (forces) and body weight times 0.1 m (moments).
+
+Objective: dynamic effort, the time integral of the sum of squared joint torques over a torque
+scale squared, plus joint discomfort (eq. 5.11.1) with parameters ``k`` and ``scale``.
+
+Constraints, at every node unless said otherwise: equations of motion of the free base (the
+contact wrenches balance the IGE wrench); torque limits; joint limits (bounds on the control
+points, which bound the whole profile); every area on the ground stays put with its normal up;
+NCM, friction pyramid and linear torsion for every such wrench (eq. 7.7.16, 7.8.1, 7.8.8);
+no ground penetration; static start and end; the start posture; and, at the end, the task's
+touches and the aiming constraints of sec. 5.9 and table 5.5: rifle butt at the right shoulder,
+right eye behind the sights on the sight line, the sight line through the target, left hand
+under the handguard with the palm up and across the rifle, head facing along the rifle. The
+azimuth flag of sec. 5.9 becomes: free (the optimiser turns the whole body to find the natural
+point of aim) or an angle between the left foot and the target line fixed by the user.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from predyn.envs.contact import ContactArea
+from predyn.envs.human.contact_areas import BodyContactArea, body_contact_areas
+from predyn.envs.human.model import HumanModel
+from predyn.envs.human.skeleton import build_body_plan
+from predyn.envs.tasks import TaskSpec
+from predyn.optim.bspline import SplineGrid
+from predyn.optim.dynamics import N_BASE, SymbolicDynamics, coordinates_from_qpos
+
+GRAVITY_MS2 = 9.81
+MOMENT_ARM_SCALE_M = 0.1
+"""Length that turns body weight into the moment scale of the wrench variables, m."""
+GROUND_SITES = (
+    "right_heel_outer",
+    "right_heel_inner",
+    "left_heel_outer",
+    "left_heel_inner",
+    "right_toe_outer",
+    "right_toe_inner",
+    "left_toe_outer",
+    "left_toe_inner",
+    "right_knee",
+    "left_knee",
+    "right_elbow",
+    "left_elbow",
+    "right_grasp",
+    "left_grasp",
+    "rifle_muzzle",
+    "rifle_butt",
+    "head_top",
+)
+"""Sites kept at or above the ground at every node."""
+ROUNDED_CONTACT_CONE_DEG = 35.0
+"""How far from vertical the normal of a rounded contact area (knee, elbow) may tilt."""
+FLAT_AREA_SUFFIXES = ("_sole", "_toe", "_heel", "_middle")
+EYE_BEHIND_REAR_SIGHT_M = (0.04, 0.15)
+AIM_SITES = (
+    "rifle_rear_sight",
+    "rifle_front_sight",
+    "right_eye",
+    "rifle_butt",
+    "right_shoulder_pocket",
+    "left_grasp",
+    "rifle_handguard",
+    "left_palm_area",
+    "cyclopean_eye",
+)
+"""Sites the final-frame aiming constraints use."""
+"""Allowed distance of the right eye behind the rear sight along the sight line, m."""
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Options of a predictive-dynamics solve."""
+
+    contact: Literal["ncm", "zmp"] = "ncm"
+    """Contact model: NCM wrenches as variables (default) or the ZMP method (not yet here)."""
+    azimuth_deg: float | None = None
+    """Angle of the left foot to the right of the target line; ``None`` lets it be optimised."""
+    mu: float = 0.8
+    """Friction coefficient of the ground."""
+    discomfort_k: int = 5
+    """Exponent parameter ``k`` of eq. 5.11.1."""
+    discomfort_scale: float = 1e-3
+    """``scale`` of eq. 5.11.1 (per joint, per second)."""
+    wrench_regularization: float = 1e-4
+    """Weight of the squared scaled wrenches, making the partition unique."""
+    n_nodes: int | None = None
+    """Time nodes; ``None`` takes the task's."""
+    n_control: int | None = None
+    """Control points per coordinate; ``None`` takes the task's."""
+    max_iter: int = 1500
+    tol: float = 1e-6
+    constraint_tol: float = 1e-6
+    hessian: Literal["exact", "limited-memory"] = "exact"
+    mu_strategy: Literal["monotone", "adaptive"] = "monotone"
+    graph: Literal["MX", "SX"] = "SX"
+    """CasADi graph of the NLP: ``MX`` calls one dynamics function per node (fast to build),
+    ``SX`` expands everything into one expression (slower to build)."""
+    print_level: int = 0
+    """IPOPT's print level: 0 silent, 5 one line per iteration."""
+    eye_on_line_m: float = 0.005
+    """How far the eye may be from the sight line, m."""
+    butt_at_shoulder_m: float = 0.01
+    """How far the rifle butt may be from the shoulder pocket, m."""
+    hand_at_handguard_m: float = 0.02
+    """How far the left grasp may be from the handguard, m."""
+
+
+@dataclass
+class Constraint:
+    """A block of constraints ``lb <= g <= ub`` with a label for reports."""
+
+    label: str
+    g: Any  # SX column
+    lb: NDArray[np.float64]
+    ub: NDArray[np.float64]
+
+
+def _is_flat(area_name: str) -> bool:
+    """Whether an area lies flat on the ground when it touches (feet) or is rounded."""
+    return area_name.endswith(FLAT_AREA_SUFFIXES)
+
+
+@dataclass
+class PredictiveProblem:
+    """The NLP of one task for one avatar, rifle and target."""
+
+    human: HumanModel
+    task: TaskSpec
+    target: NDArray[np.float64]
+    config: SolverConfig = field(default_factory=SolverConfig)
+    start_qpos: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        task, cfg = self.task, self.config
+        self.target = np.asarray(self.target, dtype=float)
+        model = self.human.mj_model
+        self.grid = SplineGrid(
+            cfg.n_control or task.n_control, task.duration_s, cfg.n_nodes or task.n_nodes
+        )
+        plan = build_body_plan(self.human.avatar)
+        by_name = {a.name: a for a in body_contact_areas(plan, self.human.rifle)}
+        self.area_names = task.all_areas()
+        self.body_areas: list[BodyContactArea] = [by_name[n] for n in self.area_names]
+        self.dyn = SymbolicDynamics(model, tuple(a.body for a in self.body_areas))
+        self.nv = self.dyn.nv
+        self.active = task.contact_matrix(self.grid.times)  # (n_nodes, n_areas)
+        self.weight = self.dyn.total_mass * GRAVITY_MS2
+        self.torque_scale = self.weight * MOMENT_ARM_SCALE_M * self.human.avatar.stature_m
+        self.wrench_scale = self.weight * np.array([1, 1, 1] + [MOMENT_ARM_SCALE_M] * 3)
+        self._sites: dict[str, ca.Function] = {}
+        if self.start_qpos is None:
+            self.start_qpos = self.human.standing_qpos()
+        self._build()
+
+    # Symbolic helpers --------------------------------------------------------------------
+    def site(self, name: str, q: Any) -> tuple[Any, Any]:
+        """World position and rotation of a site at symbolic coordinates ``q``."""
+        if name not in self._sites:
+            self._sites[name] = self.dyn.site_function(name)
+        pos, rot = self._sites[name](q)
+        return pos, rot
+
+    def _build(self) -> None:
+        grid, cfg, nv = self.grid, self.config, self.nv
+        n_nodes, n_areas = grid.n_nodes, len(self.area_names)
+        sym = ca.MX if cfg.graph == "MX" else ca.SX
+        control = sym.sym("control", grid.n_control, nv)
+        wrench = sym.sym("wrench", 6 * n_areas, n_nodes)
+        self.x = ca.vertcat(ca.vec(control), ca.vec(wrench))
+        self.p = sym.sym("target", 3)
+        """The target (world, m) is a parameter: one built solver serves every target."""
+        self.n_control_vars = grid.n_control * nv
+        q_nodes = ca.DM(grid.b0) @ control  # (n_nodes, nv)
+        qd_nodes = ca.DM(grid.b1) @ control
+        qdd_nodes = ca.DM(grid.b2) @ control
+        self.q_nodes_fn = ca.Function("q_nodes", [self.x], [q_nodes, qd_nodes, qdd_nodes])
+
+        model = self.human.mj_model
+        joint_lo, joint_hi = model.jnt_range[1:, 0], model.jnt_range[1:, 1]
+        torque_lo, torque_hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+        shapes = [
+            ContactArea.rectangle(
+                center=(0, 0, 0), size=a.size, normal=(0, 0, 1), axis=(1, 0, 0), mu=cfg.mu
+            )
+            for a in self.body_areas
+        ]
+        g_local = []
+        for shape in shapes:
+            g = np.asarray(shape.constraint_matrix) * self.wrench_scale
+            g_local.append(g / np.linalg.norm(g, axis=1, keepdims=True))
+
+        constraints: list[Constraint] = []
+        taus, world_wrenches, ncm_rows = [], [], []
+        effort = 0
+        discomfort = 0
+        k_exp = 2 * cfg.discomfort_k
+        mid, half = 0.5 * (joint_hi + joint_lo), 0.5 * (joint_hi - joint_lo)
+        area_sites = tuple(f"{a.name}_area" for a in self.body_areas)
+        regular = tuple(dict.fromkeys((*area_sites, *GROUND_SITES)))
+        final_sites = [*AIM_SITES] if self.task.aim else []
+        for touch in self.task.touches:
+            final_sites += [touch.site_a, touch.site_b]
+        final = tuple(
+            dict.fromkeys(
+                (*regular, *final_sites, f"{self.task.foot_area}_area", "rifle_rear_sight")
+            )
+        )
+        node_fn = self.dyn.node_function(area_sites, regular)
+        final_fn = self.dyn.node_function(area_sites, final)
+        self.poses: list[dict[str, tuple[Any, Any]]] = []
+        for k in range(n_nodes):
+            q, qd, qdd = q_nodes[k, :].T, qd_nodes[k, :].T, qdd_nodes[k, :].T
+            scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, max(n_areas, 1))
+            local = ca.reshape(wrench[:, k], 6, n_areas) * scale_w if n_areas else sym.zeros(6, 1)
+            names = final if k == n_nodes - 1 else regular
+            tau, pos, rot = (final_fn if k == n_nodes - 1 else node_fn)(q, qd, qdd, local)
+            self.poses.append(
+                {name: (pos[:, i], ca.reshape(rot[:, i], 3, 3)) for i, name in enumerate(names)}
+            )
+            w_world = []
+            for a, _area in enumerate(self.body_areas):
+                p_a, r_a = self.poses[k][area_sites[a]]
+                w_world.append(ca.vertcat(r_a @ local[:3, a], r_a @ local[3:, a]))
+                if self.active[k, a]:
+                    ncm_rows.append(ca.DM(g_local[a]) @ wrench[6 * a : 6 * a + 6, k])
+            taus.append(tau)
+            world_wrenches.append(ca.horzcat(*w_world) if w_world else sym.zeros(6, 1))
+            scale = ca.DM([self.weight] * 3 + [self.weight * 1.0] * 3)
+            constraints.append(
+                Constraint(
+                    f"base equilibrium, node {k}", tau[:N_BASE] / scale, np.zeros(6), np.zeros(6)
+                )
+            )
+            constraints.append(
+                Constraint(f"torque limits, node {k}", tau[N_BASE:], torque_lo, torque_hi)
+            )
+            effort += grid.weights[k] * ca.sumsqr(tau[N_BASE:]) / self.torque_scale**2
+            ratio = (q[N_BASE:] - ca.DM(mid)) / ca.DM(half)  # (4q - 2(u + l)) / (u - l) / 2
+            discomfort += grid.weights[k] * cfg.discomfort_scale * ca.sum1((2 * ratio) ** k_exp)
+        self.tau_fn = ca.Function("tau_nodes", [self.x], [ca.horzcat(*taus)])  # no target in tau
+        self.wrench_fn = ca.Function("world_wrenches", [self.x], [ca.horzcat(*world_wrenches)])
+        self.effort_fn = ca.Function("effort", [self.x], [effort])
+        self.discomfort_fn = ca.Function("discomfort", [self.x], [discomfort])
+        if ncm_rows:
+            rows = ca.vertcat(*ncm_rows)
+            constraints.append(
+                Constraint(
+                    "NCM, friction and torsion",
+                    rows,
+                    np.zeros(rows.shape[0]),
+                    np.full(rows.shape[0], np.inf),
+                )
+            )
+        constraints += self._contact_constraints()
+        constraints += self._ground_constraints()
+        constraints += self._boundary_constraints(control)
+        if self.task.aim:
+            constraints += self._aim_constraints()
+        for touch in self.task.touches:
+            pa, _ = self.poses[-1][touch.site_a]
+            pb, _ = self.poses[-1][touch.site_b]
+            constraints.append(
+                Constraint(
+                    f"touch {touch.site_a}-{touch.site_b}",
+                    ca.sumsqr(pa - pb),
+                    np.array([0.0]),
+                    np.array([touch.max_distance_m**2]),
+                )
+            )
+        constraints += self._azimuth_constraints()
+        self.constraints = constraints
+        self.g = ca.vertcat(*[c.g for c in constraints])
+        self.lbg = np.concatenate([c.lb for c in constraints])
+        self.ubg = np.concatenate([c.ub for c in constraints])
+        regular = cfg.wrench_regularization * ca.sumsqr(wrench) / n_nodes
+        self.f = effort + discomfort + regular
+        self.lbx, self.ubx = self._bounds(joint_lo, joint_hi)
+
+    def _contact_constraints(self) -> list[Constraint]:
+        """Areas on the ground touch it and do not slip (seed: 'fixed on the ground').
+
+        Without redundant equalities, which would leave IPOPT a rank-deficient Jacobian:
+
+        - a flat area (sole, toes) lies flat: height zero and normal up when it lands, then
+          its centre and heading stay put;
+        - a flat area on the toes whose foot sole is down too needs only its height: the toe
+          joint is the one freedom left between them;
+        - a rounded area (knee, elbow, hip, palm, rifle butt) touches with its centre (height
+          zero), its normal within ``ROUNDED_CONTACT_CONE_DEG`` of vertical, and then does not
+          slide.
+        """
+        out = []
+        cos_cone = float(np.cos(np.deg2rad(ROUNDED_CONTACT_CONE_DEG)))
+        index = {name: a for a, name in enumerate(self.area_names)}
+        for a, area in enumerate(self.body_areas):
+            flat = _is_flat(area.name)
+            sole = area.name.replace("_toe", "_sole") if area.name.endswith("_toe") else None
+            col = self.active[:, a]
+            k = 0
+            while k < len(col):
+                if not col[k]:
+                    k += 1
+                    continue
+                first = k
+                p0, r0 = self.poses[first][f"{area.name}_area"]
+                while k < len(col) and col[k]:
+                    pk, rk = self.poses[k][f"{area.name}_area"]
+                    label = f"{area.name} on the ground, node {k}"
+                    rests_on_sole = sole in index and self.active[k, index[sole]]
+                    if rests_on_sole:
+                        g = pk[2]
+                    elif flat:
+                        g = ca.vertcat(pk[2], rk[0, 2], rk[1, 2])
+                        if k > first:
+                            spin = rk[0, 0] * r0[1, 0] - rk[1, 0] * r0[0, 0]
+                            g = ca.vertcat(g, pk[:2] - p0[:2], spin)
+                    else:
+                        g = pk[2] if k == first else ca.vertcat(pk[2], pk[:2] - p0[:2])
+                        out.append(
+                            Constraint(
+                                f"{area.name} normal near vertical, node {k}",
+                                rk[2, 2],
+                                np.array([cos_cone]),
+                                np.array([1.0]),
+                            )
+                        )
+                    n = g.shape[0]
+                    out.append(Constraint(label, g, np.zeros(n), np.zeros(n)))
+                    k += 1
+        return out
+
+    def _ground_constraints(self) -> list[Constraint]:
+        heights = [
+            self.poses[k][name][0][2] for k in range(self.grid.n_nodes) for name in GROUND_SITES
+        ]
+        g = ca.vertcat(*heights)
+        return [
+            Constraint(
+                "no ground penetration", g, np.zeros(g.shape[0]), np.full(g.shape[0], np.inf)
+            )
+        ]
+
+    def _boundary_constraints(self, control: Any) -> list[Constraint]:
+        grid = self.grid
+        start = coordinates_from_qpos(self.start_qpos)
+        b1, b2, b0 = ca.DM(grid.b1), ca.DM(grid.b2), ca.DM(grid.b0)
+        q0 = (b0[0, :] @ control).T
+        out = [
+            Constraint(
+                "static start",
+                ca.vertcat((b1[0, :] @ control).T, (b2[0, :] @ control).T),
+                np.zeros(2 * self.nv),
+                np.zeros(2 * self.nv),
+            ),
+            Constraint(
+                "static end",
+                ca.vertcat((b1[-1, :] @ control).T, (b2[-1, :] @ control).T),
+                np.zeros(2 * self.nv),
+                np.zeros(2 * self.nv),
+            ),
+        ]
+        if self.task.start == "standing":
+            fixed = [0, 1, 2, 4, 5] + list(range(N_BASE, self.nv))  # all but the heading
+        else:
+            fixed = [0, 1]  # the pelvis starts above the origin; the posture is predicted
+        out.append(Constraint("start posture", q0[fixed], start[fixed], start[fixed]))
+        return out
+
+    def _aim_constraints(self) -> list[Constraint]:
+        cfg = self.config
+        pose = self.poses[-1]
+        rear, _ = pose["rifle_rear_sight"]
+        front, _ = pose["rifle_front_sight"]
+        radius = self.human.rifle.spec.sight_radius
+        d = (front - rear) / radius  # unit: the rifle is rigid
+        u = self.p - rear
+        u = u / ca.norm_2(u)
+        eye, _ = pose["right_eye"]
+        e = eye - rear
+        along = ca.dot(e, d)
+        off_line = e - along * d
+        butt, _ = pose["rifle_butt"]
+        pocket, _ = pose["right_shoulder_pocket"]
+        grasp, hand_rot = pose["left_grasp"]
+        guard, _ = pose["rifle_handguard"]
+        _, palm_rot = pose["left_palm_area"]
+        _, head_rot = pose["cyclopean_eye"]
+        palm_out = -palm_rot[:, 2]  # e3 points into the hand; the palm faces -e3
+        return [
+            Constraint(
+                "target on the sight line",
+                ca.vertcat(d[2] - u[2], d[0] * u[1] - d[1] * u[0]),
+                np.zeros(2),
+                np.zeros(2),
+            ),
+            Constraint(
+                "rifle points at the target", ca.dot(d, u), np.array([0.9]), np.array([1.0])
+            ),
+            Constraint(
+                "eye on the sight line",
+                ca.sumsqr(off_line),
+                np.array([0.0]),
+                np.array([cfg.eye_on_line_m**2]),
+            ),
+            Constraint(
+                "eye behind the rear sight",
+                along,
+                -np.array([EYE_BEHIND_REAR_SIGHT_M[1]]),
+                -np.array([EYE_BEHIND_REAR_SIGHT_M[0]]),
+            ),
+            Constraint(
+                "rifle butt at the right shoulder",
+                ca.sumsqr(butt - pocket),
+                np.array([0.0]),
+                np.array([cfg.butt_at_shoulder_m**2]),
+            ),
+            Constraint(
+                "left hand under the handguard",
+                ca.sumsqr(grasp - guard),
+                np.array([0.0]),
+                np.array([cfg.hand_at_handguard_m**2]),
+            ),
+            Constraint("left palm up", palm_out[2], np.array([0.5]), np.array([1.0])),
+            Constraint(
+                "left hand across the rifle",
+                ca.dot(hand_rot[:, 2], d),
+                np.array([-0.35]),
+                np.array([0.35]),
+            ),
+            Constraint(
+                "look along the rifle", ca.dot(head_rot[:, 0], d), np.array([0.8]), np.array([1.0])
+            ),
+            Constraint("head upright", head_rot[2, 2], np.array([0.7]), np.array([1.0])),
+        ]
+
+    def foot_direction(self, q: Any) -> Any:
+        """Direction of the task's foot area on the ground (its ``e1``), symbolic in ``q``."""
+        _, rot = self.site(f"{self.task.foot_area}_area", q)
+        return rot[:, 0]
+
+    def target_line(self, q: Any) -> Any:
+        """Unit direction on the ground from the rear sight to the target, symbolic in ``q``."""
+        rear, _ = self.site("rifle_rear_sight", q)
+        return self._ground_line(rear)
+
+    def _ground_line(self, rear: Any) -> Any:
+        u = self.p[:2] - rear[:2]
+        return u / ca.norm_2(u)
+
+    def _azimuth_constraints(self) -> list[Constraint]:
+        if self.config.azimuth_deg is None:
+            return []
+        a = np.deg2rad(self.config.azimuth_deg)
+        _, foot_rot = self.poses[-1][f"{self.task.foot_area}_area"]
+        e1 = foot_rot[:, 0]
+        u = self._ground_line(self.poses[-1]["rifle_rear_sight"][0])
+        cross = e1[0] * u[1] - e1[1] * u[0]  # sin of the angle of the foot right of the line
+        dot = e1[0] * u[0] + e1[1] * u[1]
+        return [
+            Constraint(
+                "left foot azimuth",
+                ca.vertcat(
+                    cross * np.cos(a) - dot * np.sin(a), dot * np.cos(a) + cross * np.sin(a)
+                ),
+                np.array([0.0, 0.0]),
+                np.array([0.0, np.inf]),
+            )
+        ]
+
+    def _bounds(
+        self, joint_lo: NDArray[np.float64], joint_hi: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        nc, n_nodes, n_areas = self.grid.n_control, self.grid.n_nodes, len(self.area_names)
+        base_lo = np.array([-5.0, -5.0, 0.1, -2 * np.pi, -1.3, -1.3])
+        base_hi = np.array([5.0, 5.0, 2.0, 2 * np.pi, 1.3, 1.3])
+        lo = np.concatenate([base_lo, joint_lo])
+        hi = np.concatenate([base_hi, joint_hi])
+        lbx = [np.repeat(lo, nc)]  # control is (nc, nv), vec() stacks columns
+        ubx = [np.repeat(hi, nc)]
+        w_lo = np.full((6 * n_areas, n_nodes), -np.inf)
+        w_hi = np.full((6 * n_areas, n_nodes), np.inf)
+        for a in range(n_areas):
+            off = ~self.active[:, a]
+            w_lo[6 * a : 6 * a + 6, off] = 0.0
+            w_hi[6 * a : 6 * a + 6, off] = 0.0
+        lbx.append(w_lo.T.ravel())  # vec() of (6n, n_nodes) is column-major
+        ubx.append(w_hi.T.ravel())
+        return np.concatenate(lbx), np.concatenate(ubx)
+
+    # Numeric helpers ---------------------------------------------------------------------
+    def pack(
+        self, control: NDArray[np.float64], wrench: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Decision vector from control points ``(nc, nv)`` and scaled wrenches ``(6n, N)``."""
+        return np.concatenate([control.T.ravel(), wrench.T.ravel()])
+
+    def unpack(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Control points ``(nc, nv)`` and scaled local wrenches ``(6 n_areas, n_nodes)``."""
+        nc, nv = self.grid.n_control, self.nv
+        control = x[: nc * nv].reshape(nv, nc).T
+        wrench = x[nc * nv :].reshape(self.grid.n_nodes, -1).T
+        return control, wrench
+
+    def initial_guess(self, final_qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Smooth interpolation from the start posture to ``final_qpos``, weight on the feet."""
+        final = coordinates_from_qpos(final_qpos)
+        start = coordinates_from_qpos(self.start_qpos) if self.task.start == "standing" else final
+        final[3] = start[3] + np.arctan2(np.sin(final[3] - start[3]), np.cos(final[3] - start[3]))
+        s = self.grid.times / self.grid.duration
+        blend = s**3 * (10 - 15 * s + 6 * s**2)  # smoothstep: static at both ends
+        values = start[None, :] + blend[:, None] * (final - start)[None, :]
+        control = self.grid.fit(values)
+        wrench = np.zeros((6 * len(self.area_names), self.grid.n_nodes))
+        for k in range(self.grid.n_nodes):
+            n_on = max(1, int(self.active[k].sum()))
+            for a in np.flatnonzero(self.active[k]):
+                wrench[6 * a + 2, k] = 1.0 / n_on
+        return self.pack(control, wrench)
+
+    def with_config(self, **changes: Any) -> PredictiveProblem:
+        """The same problem with some solver options changed (rebuilt)."""
+        return PredictiveProblem(
+            self.human, self.task, self.target, replace(self.config, **changes), self.start_qpos
+        )

@@ -1,0 +1,214 @@
+"""What a solve writes: reference.npz, report.json, plots and a rerun recording."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from predyn.envs.contact import StabilityMargins  # noqa: E402
+from predyn.envs.contact.plot import ContactFrame, plot_frames  # noqa: E402
+from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
+from predyn.envs.recording import record_motion  # noqa: E402
+from predyn.optim.dynamics import N_BASE  # noqa: E402
+from predyn.optim.export import ContactFigures, to_reference, world_areas  # noqa: E402
+from predyn.optim.problem import PredictiveProblem  # noqa: E402
+from predyn.optim.solve import Solution  # noqa: E402
+
+PLOTTED_JOINTS = (
+    "lumbar_flexion",
+    "upper_thoracic_axial_rotation",
+    "lower_neck_flexion",
+    "right_shoulder_flexion",
+    "right_shoulder_abduction",
+    "right_elbow_flexion",
+    "left_shoulder_flexion",
+    "left_elbow_flexion",
+    "right_hip_flexion",
+    "right_knee_flexion",
+    "right_ankle_dorsiflexion",
+    "right_toe_flexion",
+    "left_hip_flexion",
+    "left_knee_flexion",
+    "left_ankle_dorsiflexion",
+)
+FORCE_ARROW_M_PER_N = 1e-3
+"""Length of a contact-force arrow in the recording per newton, m."""
+
+
+def npoa_angle_deg(problem: PredictiveProblem, qpos: NDArray[np.float64]) -> float:
+    """Angle of the task's foot to the right of the target line on the ground, degrees.
+
+    The target line runs from the rifle's rear sight to the target (seed sec. 5.9-5.10).
+    """
+    import mujoco
+
+    model = problem.human.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    foot = data.site(f"{problem.task.foot_area}_area").xmat.reshape(3, 3)[:2, 0]
+    line = problem.target[:2] - data.site("rifle_rear_sight").xpos[:2]
+    foot, line = foot / np.linalg.norm(foot), line / np.linalg.norm(line)
+    return float(np.degrees(np.arctan2(foot[0] * line[1] - foot[1] * line[0], foot @ line)))
+
+
+def aim_error_deg(problem: PredictiveProblem, qpos: NDArray[np.float64]) -> float:
+    """Angle between the sight line and the line from the rear sight to the target, degrees."""
+    import mujoco
+
+    model = problem.human.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    rear, front = data.site("rifle_rear_sight").xpos, data.site("rifle_front_sight").xpos
+    sight, aim = front - rear, problem.target - rear
+    cos = sight @ aim / (np.linalg.norm(sight) * np.linalg.norm(aim))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def build_report(
+    problem: PredictiveProblem, solution: Solution, figures: ContactFigures
+) -> dict[str, Any]:
+    """The figures of ``report.json``."""
+    joint_tau = solution.tau[:, N_BASE:]
+    return {
+        "task": problem.task.name,
+        "avatar": problem.human.avatar.name,
+        "target": problem.target.tolist(),
+        "npoa_angle_deg": npoa_angle_deg(problem, solution.qpos[-1]),
+        "aim_error_deg": aim_error_deg(problem, solution.qpos[-1]) if problem.task.aim else None,
+        "effort": solution.effort,
+        "discomfort": solution.discomfort,
+        "objective": solution.objective,
+        "peak_torque": float(np.max(np.abs(joint_tau))),
+        "peak_torque_joint": JOINT_NAMES[int(np.argmax(np.max(np.abs(joint_tau), axis=0)))],
+        "min_ncm_margin": figures.min_ncm_margin_m,
+        "max_friction_ratio": figures.max_friction_ratio,
+        "ncm_violation_max": figures.ncm_violation_max,
+        "torsion_exact_satisfied": figures.torsion_satisfied,
+        "min_stability_margin": float(np.nanmin(figures.margins)),
+        "base_residual_max": float(np.max(np.abs(solution.tau[:, :N_BASE]))),
+        "solver_status": solution.status,
+        "success": solution.success,
+        "iterations": solution.iterations,
+        "solve_seconds": solution.seconds,
+        "max_constraint_violation": solution.max_violation,
+        "contact": problem.config.contact,
+        "azimuth_deg": problem.config.azimuth_deg,
+        "mu": problem.config.mu,
+        "nodes": int(problem.grid.n_nodes),
+        "control_points": int(problem.grid.n_control),
+        "armor": list(problem.human.avatar.armor),
+        "stock_length_m": problem.human.rifle.stock_length,
+    }
+
+
+def plot_motion(problem: PredictiveProblem, solution: Solution, out: Path) -> list[Path]:
+    """Joint angles, joint torques and contact wrenches against time (PNG files)."""
+    t = solution.times
+    index = [JOINT_NAMES.index(j) for j in PLOTTED_JOINTS]
+    paths = []
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    for j in index:
+        axes[0].plot(t, np.degrees(solution.q[:, N_BASE + j]), label=JOINT_NAMES[j])
+        axes[1].plot(t, solution.tau[:, N_BASE + j], label=JOINT_NAMES[j])
+    axes[0].set(xlabel="time (s)", ylabel="joint angle (deg)", title="joint angles")
+    axes[1].set(xlabel="time (s)", ylabel="joint torque (N m)", title="joint torques")
+    axes[1].legend(fontsize=7, ncol=2, loc="best")
+    fig.suptitle(f"{problem.task.name}: {problem.human.avatar.name}")
+    fig.tight_layout()
+    paths.append(out / "joints.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    for a, name in enumerate(solution.area_names):
+        w = np.where(solution.active[:, a, None], solution.wrenches[:, a], np.nan)
+        line = axes[0].plot(t, w[:, 2], label=f"{name} Fz")[0]
+        axes[0].plot(t, w[:, 0], "--", color=line.get_color(), lw=0.8)
+        axes[1].plot(t, np.linalg.norm(w[:, 3:], axis=1), color=line.get_color(), label=name)
+    axes[0].set(ylabel="force (N): Fz solid, Fx dashed", title="contact wrenches (world frame)")
+    axes[1].set(xlabel="time (s)", ylabel="|moment| about the area centre (N m)")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out / "contact_wrenches.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def plot_contact_frames(
+    problem: PredictiveProblem, solution: Solution, figures: ContactFigures, path: Path
+) -> Path:
+    """Areas with their NCM points, the ZMP where defined, and the margins over time."""
+    frames = []
+    for k in range(len(solution.times)):
+        areas = world_areas(problem, solution.qpos[k])
+        on = np.flatnonzero(solution.active[k])
+        zmp = figures.zmp[k] if np.all(np.isfinite(figures.zmp[k])) else None
+        margins = (
+            StabilityMargins(*figures.margins[k])
+            if np.all(np.isfinite(figures.margins[k]) | np.isinf(figures.margins[k]))
+            else None
+        )
+        frames.append(ContactFrame([areas[a] for a in on], solution.wrenches[k, on], zmp, margins))
+    return plot_frames(frames, path, title=f"{problem.task.name}: contact areas, NCM points, ZMP")
+
+
+def record(
+    problem: PredictiveProblem,
+    solution: Solution,
+    figures: ContactFigures,
+    path: Path,
+    frames: int = 61,
+) -> Path:
+    """A rerun recording of the motion with contact forces as arrows (1 mm per N)."""
+    times = np.linspace(0.0, solution.times[-1], frames)
+    grid = problem.grid
+    q_dense = grid.basis(times) @ grid.fit(solution.q)
+    from predyn.optim.dynamics import qpos_from_coordinates
+
+    qpos = np.array([qpos_from_coordinates(row) for row in q_dense])
+    arrows = {}
+    for a, name in enumerate(solution.area_names):
+        per_frame = np.zeros((frames, 2, 3))
+        for i, t in enumerate(times):
+            k = int(np.argmin(np.abs(solution.times - t)))
+            if solution.active[k, a]:
+                origin = figures.ncm_points[k, a]
+                if np.all(np.isfinite(origin)):
+                    per_frame[i, 0] = origin
+                    per_frame[i, 1] = solution.wrenches[k, a, :3] * FORCE_ARROW_M_PER_N
+        arrows[f"force/{name}"] = per_frame
+    return record_motion(problem.human.mj_model, qpos, times, path, arrows=arrows)
+
+
+def write_outputs(
+    problem: PredictiveProblem,
+    solution: Solution,
+    figures: ContactFigures,
+    report: dict[str, Any],
+    out: Path,
+) -> dict[str, Path]:
+    """Write every output of a solve into ``out``; returns the paths by label."""
+    out.mkdir(parents=True, exist_ok=True)
+    reference = to_reference(
+        problem, solution, figures, extra={"npoa_angle_deg": report["npoa_angle_deg"]}
+    )
+    paths = {"reference": reference.save(out / "reference.npz")}
+    report_path = out / "report.json"
+    report_path.write_text(json.dumps(report, indent=2))
+    paths["report"] = report_path
+    joints, wrenches = plot_motion(problem, solution, out)
+    paths["joints plot"], paths["wrenches plot"] = joints, wrenches
+    paths["contact plot"] = plot_contact_frames(problem, solution, figures, out / "contact.png")
+    paths["recording"] = record(problem, solution, figures, out / "motion.rrd")
+    return paths

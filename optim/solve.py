@@ -1,0 +1,170 @@
+"""Solve a predictive-dynamics problem with IPOPT (bundled with CasADi, MUMPS), warm-startable."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, NamedTuple
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from predyn.optim.dynamics import N_BASE, qpos_from_coordinates
+from predyn.optim.problem import PredictiveProblem
+
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+class SolveFailed(RuntimeError):
+    """IPOPT ended without a solution that meets the constraints (the message says why)."""
+
+
+class Solution(NamedTuple):
+    """A solved motion: the trajectory at the time nodes and the solver's statistics."""
+
+    times: NDArray[np.float64]  # (N,)
+    q: NDArray[np.float64]  # (N, nv) solver coordinates (Euler base)
+    qd: NDArray[np.float64]  # (N, nv)
+    qdd: NDArray[np.float64]  # (N, nv)
+    qpos: NDArray[np.float64]  # (N, nq) MuJoCo coordinates
+    tau: NDArray[np.float64]  # (N, nv); rows 0-5 are the base residual (zero when balanced)
+    wrenches: NDArray[np.float64]  # (N, n_areas, 6) world frame, about each area's centre
+    active: NDArray[np.bool_]  # (N, n_areas)
+    area_names: tuple[str, ...]
+    effort: float  # integral of the sum of squared joint torques, N^2 m^2 s
+    discomfort: float  # eq. 5.11.1
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+    max_violation: float  # largest constraint violation
+    x: NDArray[np.float64]  # decision vector, for warm starts
+    lam_g: NDArray[np.float64]
+    lam_x: NDArray[np.float64]
+
+
+def _ipopt_options(problem: PredictiveProblem, warm: bool) -> dict[str, Any]:
+    cfg = problem.config
+    opts: dict[str, Any] = {
+        "ipopt.max_iter": cfg.max_iter,
+        "ipopt.tol": cfg.tol,
+        "ipopt.constr_viol_tol": cfg.constraint_tol,
+        "ipopt.acceptable_tol": 1e-4,
+        "ipopt.acceptable_constr_viol_tol": cfg.constraint_tol,
+        "ipopt.print_level": cfg.print_level,
+        "ipopt.hessian_approximation": cfg.hessian,
+        "ipopt.mu_strategy": cfg.mu_strategy,
+        "ipopt.linear_solver": "mumps",
+        "ipopt.sb": "yes",
+        "print_time": False,
+    }
+    if cfg.print_level:
+        opts["ipopt.print_frequency_iter"] = 10
+    if warm:
+        opts.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6,
+                "ipopt.mu_init": 1e-4,
+            }
+        )
+    return opts
+
+
+def build_solver(problem: PredictiveProblem, warm: bool = False) -> ca.Function:
+    """The IPOPT solver of ``problem`` (building its exact derivatives takes most of the time).
+
+    The target is a parameter, so one solver serves every target of the same problem.
+    """
+    nlp = {"x": problem.x, "f": problem.f, "g": problem.g, "p": problem.p}
+    return ca.nlpsol("predictive_dynamics", "ipopt", nlp, _ipopt_options(problem, warm))
+
+
+def solve(
+    problem: PredictiveProblem,
+    x0: NDArray[np.float64],
+    warm: Solution | None = None,
+    solver: ca.Function | None = None,
+) -> Solution:
+    """Solve from the decision vector ``x0``; with ``warm``, also reuse its multipliers.
+
+    ``solver`` (from :func:`build_solver`) skips rebuilding the derivatives.
+    """
+    if solver is None:
+        solver = build_solver(problem, warm is not None)
+    args: dict[str, Any] = {
+        "x0": x0,
+        "lbx": problem.lbx,
+        "ubx": problem.ubx,
+        "lbg": problem.lbg,
+        "ubg": problem.ubg,
+        "p": problem.target,
+    }
+    if warm is not None:
+        args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
+    start = time.perf_counter()
+    out = solver(**args)
+    seconds = time.perf_counter() - start
+    stats = solver.stats()
+    x = np.asarray(out["x"]).ravel()
+    return _solution(problem, x, out, stats, seconds)
+
+
+def constraint_violation(problem: PredictiveProblem, x: NDArray[np.float64]) -> dict[str, float]:
+    """Largest violation of each labelled constraint block at ``x``."""
+    out = {}
+    for c in problem.constraints:
+        value = np.asarray(
+            ca.Function("g", [problem.x, problem.p], [c.g])(x, problem.target)
+        ).ravel()
+        out[c.label] = float(
+            max(0.0, np.max(c.lb - value, initial=0.0), np.max(value - c.ub, initial=0.0))
+        )
+    return out
+
+
+def _solution(
+    problem: PredictiveProblem,
+    x: NDArray[np.float64],
+    out: dict[str, Any],
+    stats: dict[str, Any],
+    seconds: float,
+) -> Solution:
+    q, qd, qdd = (np.asarray(v) for v in problem.q_nodes_fn(x))
+    tau = np.asarray(problem.tau_fn(x)).T  # (N, nv)
+    n_areas = len(problem.area_names)
+    flat = np.asarray(problem.wrench_fn(x))  # (6, n_areas * N)
+    wrenches = flat.T.reshape(problem.grid.n_nodes, n_areas, 6)
+    g = np.asarray(out["g"]).ravel()
+    violation = float(
+        max(np.max(problem.lbg - g, initial=0.0), np.max(g - problem.ubg, initial=0.0))
+    )
+    bound_violation = float(
+        max(np.max(problem.lbx - x, initial=0.0), np.max(x - problem.ubx, initial=0.0))
+    )
+    status = str(stats.get("return_status", "unknown"))
+    effort = float(problem.grid.weights @ np.sum(tau[:, N_BASE:] ** 2, axis=1))
+    return Solution(
+        times=problem.grid.times.copy(),
+        q=q,
+        qd=qd,
+        qdd=qdd,
+        qpos=np.array([qpos_from_coordinates(row) for row in q]),
+        tau=tau,
+        wrenches=wrenches,
+        active=problem.active.copy(),
+        area_names=problem.area_names,
+        effort=effort,
+        discomfort=float(problem.discomfort_fn(x)),
+        objective=float(out["f"]),
+        status=status,
+        success=status in SUCCESS_STATUSES and violation < 1e-4,
+        iterations=int(stats.get("iter_count", -1)),
+        seconds=seconds,
+        max_violation=max(violation, bound_violation),
+        x=x,
+        lam_g=np.asarray(out["lam_g"]).ravel(),
+        lam_x=np.asarray(out["lam_x"]).ravel(),
+    )
