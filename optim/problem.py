@@ -37,7 +37,12 @@ from predyn.envs.human.model import HumanModel
 from predyn.envs.human.skeleton import build_body_plan
 from predyn.envs.tasks import TaskSpec
 from predyn.optim.bspline import SplineGrid
-from predyn.optim.dynamics import N_BASE, SymbolicDynamics, coordinates_from_qpos
+from predyn.optim.dynamics import (
+    N_BASE,
+    SymbolicDynamics,
+    coordinates_from_qpos,
+    qpos_from_coordinates,
+)
 
 GRAVITY_MS2 = 9.81
 MOMENT_ARM_SCALE_M = 0.1
@@ -374,7 +379,7 @@ class PredictiveProblem:
             ),
         ]
         if self.task.start == "standing":
-            fixed = [0, 1, 2, 4, 5] + list(range(N_BASE, self.nv))  # all but the heading
+            fixed = [2, 4, 5] + list(range(N_BASE, self.nv))  # free: where it stands, heading
         else:
             fixed = [0, 1]  # the pelvis starts above the origin; the posture is predicted
         out.append(Constraint("start posture", q0[fixed], start[fixed], start[fixed]))
@@ -516,9 +521,16 @@ class PredictiveProblem:
         return control, wrench
 
     def initial_guess(self, final_qpos: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Smooth interpolation from the start posture to ``final_qpos``, weight on the feet."""
+        """Smooth interpolation from the start posture to ``final_qpos``, weight on the feet.
+
+        A standing start is first turned and moved on the ground so that its first
+        ground-fixed area (the task's foot) lies where ``final_qpos`` puts it.
+        """
         final = coordinates_from_qpos(final_qpos)
-        start = coordinates_from_qpos(self.start_qpos) if self.task.start == "standing" else final
+        if self.task.start == "standing":
+            start = coordinates_from_qpos(self._aligned_start(final_qpos))
+        else:
+            start = final.copy()
         final[3] = start[3] + np.arctan2(np.sin(final[3] - start[3]), np.cos(final[3] - start[3]))
         s = self.grid.times / self.grid.duration
         blend = s**3 * (10 - 15 * s + 6 * s**2)  # smoothstep: static at both ends
@@ -530,6 +542,29 @@ class PredictiveProblem:
             for a in np.flatnonzero(self.active[k]):
                 wrench[6 * a + 2, k] = 1.0 / n_on
         return self.pack(control, wrench)
+
+    def _aligned_start(self, final_qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+        import mujoco
+
+        model = self.human.mj_model
+        data = mujoco.MjData(model)
+        site = f"{self.task.foot_area}_area"
+
+        def foot_pose(qpos: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+            data.qpos[:] = qpos
+            mujoco.mj_kinematics(model, data)
+            rot = data.site(site).xmat.reshape(3, 3)
+            return data.site(site).xpos[:2].copy(), float(np.arctan2(rot[1, 0], rot[0, 0]))
+
+        start = coordinates_from_qpos(self.start_qpos)
+        p_start, yaw_start = foot_pose(self.start_qpos)
+        p_final, yaw_final = foot_pose(final_qpos)
+        turn = yaw_final - yaw_start
+        c, s = np.cos(turn), np.sin(turn)
+        rot = np.array([[c, -s], [s, c]])
+        start[:2] = p_final + rot @ (start[:2] - p_start)
+        start[3] += turn
+        return qpos_from_coordinates(start)
 
     def with_config(self, **changes: Any) -> PredictiveProblem:
         """The same problem with some solver options changed (rebuilt)."""

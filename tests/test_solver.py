@@ -1,0 +1,94 @@
+"""The predictive-dynamics solver on the standing aim task, on a coarse grid (slow)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from predyn.envs.human.model import HumanModel
+from predyn.envs.reference import load_reference
+from predyn.optim.dynamics import N_BASE
+from predyn.optim.predict import UnreachableTarget, check_target, predict
+from predyn.optim.problem import SolverConfig
+from predyn.envs.tasks import AIM
+
+COARSE = {"n_nodes": 5, "n_control": 4, "max_iter": 1500}
+
+
+@pytest.fixture(scope="module")
+def human():
+    return HumanModel()
+
+
+@pytest.fixture(scope="module")
+def aim(human, tmp_path_factory):
+    out = tmp_path_factory.mktemp("aim")
+    return predict("aim", human, None, SolverConfig(**COARSE), out)
+
+
+@pytest.mark.slow
+def test_aim_solves_and_meets_every_constraint(aim):
+    sol, fig, report = aim.solution, aim.figures, aim.report
+    assert sol.success, sol.status
+    weight = aim.problem.weight
+    assert np.max(np.abs(sol.tau[:, :N_BASE])) < 1e-5 * weight  # contacts balance the IGE wrench
+    assert fig.ncm_violation_max < 1e-6 * weight  # NCM, friction pyramid, linear torsion
+    assert fig.max_friction_ratio <= 0.8 + 1e-6
+    assert fig.min_ncm_margin_m >= -1e-7  # every NCM point inside its area
+    lo, hi = aim.problem.human.mj_model.actuator_ctrlrange.T
+    assert np.all(sol.tau[:, N_BASE:] >= lo - 1e-6) and np.all(sol.tau[:, N_BASE:] <= hi + 1e-6)
+    assert report["aim_error_deg"] < 0.05
+    assert np.all(np.isfinite(fig.margins)) and np.all(fig.margins > 0)  # stable stance
+
+
+@pytest.mark.slow
+def test_outputs_are_written(aim):
+    for label in ("reference", "report", "joints plot", "wrenches plot", "contact plot",
+                  "recording"):
+        assert aim.paths[label].exists() and aim.paths[label].stat().st_size > 500, label
+    report = json.loads(aim.paths["report"].read_text())
+    for key in ("task", "avatar", "target", "npoa_angle_deg", "effort", "discomfort",
+                "peak_torque", "min_ncm_margin", "max_friction_ratio", "ncm_violation_max",
+                "solver_status", "iterations", "solve_seconds"):
+        assert key in report, key
+    ref = load_reference(aim.paths["reference"])
+    assert ref.qpos.shape == (5, 56) and ref.task == "aim"
+    np.testing.assert_allclose(ref.wrenches, aim.solution.wrenches)
+
+
+@pytest.mark.slow
+def test_warm_start_from_a_neighbouring_target(human, aim):
+    near = np.array(AIM.default_target) + np.array([0.0, 0.5, 0.1])
+    warm = predict("aim", human, near, SolverConfig(**COARSE), warm=aim)
+    assert warm.solution.success
+    assert warm.solution.iterations < aim.solution.iterations
+    assert warm.report["aim_error_deg"] < 0.05
+
+
+@pytest.mark.slow
+def test_fixing_the_azimuth_away_from_the_optimum_costs_more(human, aim):
+    """Seed figs. 5.7-5.8: forcing the left foot off its natural angle raises the objective."""
+    free = aim.report["npoa_angle_deg"]
+    forced = predict("aim", human, None, SolverConfig(**COARSE, azimuth_deg=free + 40.0))
+    assert forced.solution.success
+    assert abs(forced.report["npoa_angle_deg"] - (free + 40.0)) < 0.1
+    assert forced.solution.objective > aim.solution.objective
+
+
+@pytest.mark.parametrize("target, words", [
+    ((0.5, 0.2, 1.4), "at least"), ((10.0, 0.0, -1.0), "below the ground"),
+    ((3.0, 0.0, 30.0), "elevation"),
+])
+def test_unreachable_targets_are_refused(target, words):
+    with pytest.raises(UnreachableTarget, match=words):
+        check_target(AIM, np.array(target))
+
+
+def test_cli_unreachable_target_exits_with_a_message(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "predyn", "solve", "aim", "--target", "0.3",
+                             "0", "1", "--out", str(tmp_path)], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 2
+    assert "error" in result.stderr and "Traceback" not in result.stderr
