@@ -6,3 +6,5 @@ solver) and :mod:`predyn.rl` (policies that imitate and generalise the solver).
 """
 
 __version__ = "0.1.0"
+
+import predyn.envs  # noqa: E402, F401  (registers the Gymnasium environments)

@@ -2,9 +2,10 @@
 
 from predyn.envs.tasks.aim import AIM
 from predyn.envs.tasks.kneel import KNEEL
+from predyn.envs.tasks.prone import PRONE
 from predyn.envs.tasks.spec import ContactPhase, InvalidTask, TaskSpec, Touch
 
-TASKS: dict[str, TaskSpec] = {task.name: task for task in (AIM, KNEEL)}
+TASKS: dict[str, TaskSpec] = {task.name: task for task in (AIM, KNEEL, PRONE)}
 """Every task by name."""
 
 
@@ -16,4 +17,14 @@ def get_task(name: str) -> TaskSpec:
         raise InvalidTask(f"unknown task {name!r}; tasks: {', '.join(TASKS)}") from None
 
 
-__all__ = ["AIM", "KNEEL", "TASKS", "ContactPhase", "InvalidTask", "TaskSpec", "Touch", "get_task"]
+__all__ = [
+    "AIM",
+    "KNEEL",
+    "PRONE",
+    "TASKS",
+    "ContactPhase",
+    "InvalidTask",
+    "TaskSpec",
+    "Touch",
+    "get_task",
+]

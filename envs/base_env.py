@@ -1,0 +1,885 @@
+"""The shared base of the task environments: model, stepping, contact work, features, rewards.
+
+A task environment (:mod:`predyn.envs.aim_env`, :mod:`predyn.envs.kneel_env`,
+:mod:`predyn.envs.prone_env`) names its :class:`~predyn.envs.tasks.spec.TaskSpec` and rifle
+attachment and may add reward terms; everything else is here, so a task reads like physics:
+``self.head_height``, ``self.rifle_axis``, ``self.com_position``.
+
+Per control step the base class
+
+1. maps the action in ``[-1, 1]`` to servo targets (or torques) and runs the physics steps
+   (``mj_step2`` then ``mj_step1``, so positions, contacts, ``M`` and ``h`` are those of the
+   state the policy observes);
+2. finds the scheduled contact areas that touch the ground (centre within
+   ``contact_height_m``) and builds them as world-frame
+   :class:`~predyn.envs.contact.ContactArea` s on horizontal planes through their sites. An
+   area on the ground is fixed there (as in the seed's tasks): it is rebuilt only when it has
+   slid 1 cm or turned 3 deg, so the solvers' cached problems and bases are reused;
+3. computes the realised motion's inverse dynamics with no contact, ``tau_free = M qdd + h``
+   (``qdd`` the mean acceleration over the control step), whose floating-base rows give the IGE
+   wrench (about the mean area centre, a point on the ground);
+4. decides whether a feasible partition exists: first the ZMP test (an upward contact force
+   and the ZMP in the support polygon, necessary for horizontal areas, sec. 4.2), then the
+   wrench-norm QP; when one exists, re-partitions the IGE wrench by OSQP with the
+   dynamic-effort objective (sec. 9.3, 12.2), ``tau = tau_free - sum_i J_i^T w_i``, and
+   computes the ten stability margins (sec. 10.6.2). Without one, the least-violating
+   wrenches (or none, when the ZMP test fails) are reported with the violation, and every
+   margin is minus the violation;
+5. evaluates ``_reward_terms()`` (raw), weights them by ``config.reward.scales`` and sums.
+
+MuJoCo's own contact forces drive the simulation; the re-partitioned wrenches are what the
+reward and ``info`` report: the effort the motion costs when the ground pushes back in a way
+that satisfies NCM, friction and torsion.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces, utils
+from numpy.typing import NDArray
+from scipy.spatial import ConvexHull
+
+from predyn.envs import rewards
+from predyn.envs.contact import ContactArea, clear_cache, repartition, stability_margins
+from predyn.envs.env_config import (
+    EnvConfig,
+    InvalidEnvOption,
+    make_env_config,
+    target_point,
+)
+from predyn.envs.human.avatar import armor_catalogue
+from predyn.envs.human.joints import JOINT_NAMES
+from predyn.envs.human.model import HumanModel
+from predyn.envs.reference import InvalidReference, Reference, load_reference
+from predyn.envs.tasks.spec import TaskSpec
+
+FloatArray = NDArray[np.float64]
+
+GRAVITY_MPS2 = 9.81
+N_JOINTS = len(JOINT_NAMES)
+END_EFFECTOR_SITES: tuple[str, ...] = (
+    "head_top",
+    "right_wrist",
+    "left_wrist",
+    "right_middle",
+    "left_middle",
+    "right_knee",
+    "left_knee",
+    "rifle_muzzle",
+    "rifle_butt",
+)
+"""Sites whose positions are observed (pelvis frame) and tracked (world) when imitating."""
+GROUND_MU = 0.8
+"""Friction coefficient of the ground for the contact areas (the MJCF's ground friction)."""
+RENDER_SIZE_PX = (640, 480)
+AREA_DRIFT_M = 0.01
+"""A touching area is rebuilt when its site has moved this far from where it touched down, m."""
+AREA_TURN_COS = math.cos(math.radians(3.0))
+"""... or turned by more than 3 deg about the vertical."""
+ZMP_SLACK_M = 0.005
+"""ZMPs this close outside the support polygon are left to the QP to decide, m."""
+FORCE_ARROW_M_PER_N = 1e-3
+"""Scale of contact-force arrows in recordings, m per N."""
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product of two 3-vectors (without ``numpy.cross``'s per-call overhead)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
+    """Base class of the predyn task environments (see a task's class for the user manual)."""
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"]}  # noqa: RUF012
+    task: ClassVar[TaskSpec]
+    """The task: duration, contact schedule, aiming and default target."""
+    attachment: ClassVar[int] = 1
+    """Rifle attachment type of seed table 6.8."""
+
+    def __init__(self, render_mode: str | None = None, **options: Any) -> None:
+        utils.EzPickle.__init__(self, render_mode, **options)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise InvalidEnvOption(
+                f"render_mode: {render_mode!r} is not allowed; use one of "
+                f"{self.metadata['render_modes']} or None"
+            )
+        self.config: EnvConfig = make_env_config(self.task, self.attachment, **options)
+        self.render_mode = render_mode
+        self.metadata = {
+            **self.metadata,
+            "render_fps": int(round(self.config.control_frequency_hz)),
+        }
+        self.human = HumanModel(self.config.avatar, self.config.rifle)
+        self.model = self.human.mj_model
+        self.model.dof_armature[6:] = self.config.armature_kgm2
+        self.data = mujoco.MjData(self.model)
+        self._setup_indices()
+        self._setup_actuation()
+        self.reference: Reference | None = None
+        if self.config.reference is not None:
+            self._load_reference(self.config.reference)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
+        self.observation_structure = self._observation_structure()
+        size = sum(self.observation_structure.values())
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float64)
+        self.target = np.asarray(self._default_target(), dtype=float)
+        self.time_s = 0.0
+        self.step_count = 0
+        self.contact_seconds = 0.0
+        self.step_seconds = 0.0
+        self._renderer: Any = None
+        self._viewer: Any = None
+        self._episode: list[dict[str, Any]] = []
+        self._episode_index = 0
+        self._last_contact: dict[str, Any] = {}
+        self._fixed_areas: dict[int, ContactArea] = {}
+        self._margin_key: tuple[int, ...] = ()
+        self._margin_about = np.zeros(3)
+        self._hull_key: tuple[int, ...] = ()
+        self._hull = (np.zeros((0, 2)), np.zeros(0))
+        self._avatar_obs = self._avatar_features()
+
+    # ----------------------------------------------------------------------------- setup
+    def _setup_indices(self) -> None:
+        m = self.model
+
+        def site(name: str) -> int:
+            sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
+            if sid < 0:
+                raise KeyError(f"the model has no site {name!r}")
+            return sid
+
+        self.pelvis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")
+        self.area_names: tuple[str, ...] = self.task.all_areas()
+        self.area_sites = np.array([site(f"{a}_area") for a in self.area_names])
+        self.area_bodies = m.site_bodyid[self.area_sites]
+        self.area_sizes = [tuple(2.0 * m.site_size[s, :2]) for s in self.area_sites]
+        self.ee_sites = np.array([site(s) for s in END_EFFECTOR_SITES])
+        self.eye_site, self.rear_site, self.front_site = (
+            site("cyclopean_eye"),
+            site("rifle_rear_sight"),
+            site("rifle_front_sight"),
+        )
+        self.head_site = site("head_top")
+        ground = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        self.ground_geom = ground
+        allowed_bodies = set(self.area_bodies.tolist())
+        self.allowed_geom = np.array(
+            [m.geom_bodyid[g] in allowed_bodies or g == ground for g in range(m.ngeom)]
+        )
+        self.joint_lower = m.jnt_range[1:, 0].copy()
+        self.joint_upper = m.jnt_range[1:, 1].copy()
+        self.body_weight_n = float(mujoco.mj_getTotalmass(m)) * GRAVITY_MPS2
+        self._phase_index = {p: i for i, p in enumerate(self.task.phases)}
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
+        self._qacc = np.zeros(m.nv)
+        self._tau_free = np.zeros(m.nv)
+
+    def _setup_actuation(self) -> None:
+        m, cfg = self.model, self.config
+        self.torque_lower = m.actuator_ctrlrange[:, 0].copy()
+        self.torque_upper = m.actuator_ctrlrange[:, 1].copy()
+        joints = m.actuator_trnid[:, 0]
+        self.target_lower = m.jnt_range[joints, 0].copy()
+        self.target_upper = m.jnt_range[joints, 1].copy()
+        if cfg.actuation == "pd":
+            kp = np.maximum(-self.torque_lower, self.torque_upper) / cfg.pd_saturation_rad
+            m.actuator_gaintype[:] = mujoco.mjtGain.mjGAIN_FIXED
+            m.actuator_biastype[:] = mujoco.mjtBias.mjBIAS_AFFINE
+            m.actuator_gainprm[:, 0] = kp
+            m.actuator_biasprm[:, 0] = 0.0
+            m.actuator_biasprm[:, 1] = -kp
+            m.actuator_biasprm[:, 2] = -kp * cfg.pd_damping_s
+            m.actuator_forcerange[:, 0] = self.torque_lower
+            m.actuator_forcerange[:, 1] = self.torque_upper
+            m.actuator_forcelimited[:] = 1
+            m.actuator_ctrlrange[:, 0] = self.target_lower
+            m.actuator_ctrlrange[:, 1] = self.target_upper
+
+    def _ctrl_from_action(self, action: NDArray[np.float32]) -> FloatArray:
+        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        if self.config.actuation == "pd":
+            return self.target_lower + 0.5 * (a + 1.0) * (self.target_upper - self.target_lower)
+        return np.where(a >= 0.0, a * self.torque_upper, -a * self.torque_lower)
+
+    def _default_target(self) -> tuple[float, float, float]:
+        if self.reference is not None:
+            t = self.reference.target
+            return (float(t[0]), float(t[1]), float(t[2]))
+        return self.task.default_target
+
+    # ------------------------------------------------------------------------- reference
+    def _load_reference(self, path: str) -> None:
+        try:
+            ref = load_reference(path)
+        except InvalidReference as err:
+            raise InvalidEnvOption(f"reference: {err}") from None
+        if ref.qpos.shape[1] != self.model.nq:
+            raise InvalidEnvOption(
+                f"reference: {path} has nq = {ref.qpos.shape[1]}, the model has {self.model.nq}"
+            )
+        if ref.task != self.task.name:
+            raise InvalidEnvOption(
+                f"reference: {path} is a {ref.task!r} motion; "
+                f"this environment is {self.task.name!r}"
+            )
+        self.reference = ref
+        dt = self.config.control_dt
+        n = (
+            int(round((self.task.duration_s + self.config.hold_s) / dt))
+            + 2
+            + max(self.config.reference_horizons)
+        )
+        times = np.arange(n) * dt
+        qpos = np.empty((n, self.model.nq))
+        for j in range(self.model.nq):
+            qpos[:, j] = np.interp(times, ref.times, ref.qpos[:, j])
+        qpos[:, 3:7] /= np.linalg.norm(qpos[:, 3:7], axis=1, keepdims=True)
+        qvel = np.empty((n, self.model.nv))
+        for j in range(self.model.nv):
+            qvel[:, j] = np.interp(times, ref.times, ref.qvel[:, j])
+        scratch = mujoco.MjData(self.model)
+        ee = np.empty((n, len(self.ee_sites), 3))
+        com = np.empty((n, 3))
+        for i in range(n):
+            scratch.qpos[:] = qpos[i]
+            mujoco.mj_kinematics(self.model, scratch)
+            mujoco.mj_comPos(self.model, scratch)
+            ee[i] = scratch.site_xpos[self.ee_sites]
+            com[i] = scratch.subtree_com[self.pelvis]
+        self._ref_qpos, self._ref_qvel, self._ref_ee, self._ref_com = qpos, qvel, ee, com
+
+    def _reference_features(self, step: int) -> dict[str, FloatArray]:
+        i = min(step, len(self._ref_qpos) - 1)
+        return {
+            "joint_angles": self._ref_qpos[i, 7:],
+            "root_quat": self._ref_qpos[i, 3:7],
+            "joint_velocities": self._ref_qvel[i, 6:],
+            "end_effectors": self._ref_ee[i],
+            "com": self._ref_com[i],
+        }
+
+    # -------------------------------------------------------------------------- features
+    @property
+    def root_position(self) -> FloatArray:
+        """Pelvis origin, world, m."""
+        return self.data.qpos[:3]
+
+    @property
+    def root_rotation(self) -> FloatArray:
+        """Pelvis orientation, world from pelvis frame, (3, 3)."""
+        return self.data.xmat[self.pelvis].reshape(3, 3)
+
+    @property
+    def head_height(self) -> float:
+        """Height of the top of the head above the ground, m."""
+        return float(self.data.site_xpos[self.head_site, 2])
+
+    @property
+    def com_position(self) -> FloatArray:
+        """Centre of mass of the avatar and rifle, world, m."""
+        return self.data.subtree_com[self.pelvis]
+
+    @property
+    def com_velocity(self) -> FloatArray:
+        """Velocity of the centre of mass, world, m/s."""
+        jac = np.zeros((3, self.model.nv))
+        mujoco.mj_jacSubtreeCom(self.model, self.data, jac, self.pelvis)
+        return jac @ self.data.qvel
+
+    @property
+    def rifle_axis(self) -> FloatArray:
+        """Unit vector along the sight line, rear to front sight, world."""
+        v = self.data.site_xpos[self.front_site] - self.data.site_xpos[self.rear_site]
+        return v / np.linalg.norm(v)
+
+    @property
+    def aim_error_rad(self) -> float:
+        """Angle of the sight line off the target (see :func:`rewards.aim_error`), rad."""
+        x = self.data.site_xpos
+        return rewards.aim_error(
+            x[self.eye_site], x[self.rear_site], x[self.front_site], self.target
+        )
+
+    @property
+    def task_share(self) -> float:
+        """Time as a share of the task's duration (above 1 while holding the end posture)."""
+        return self.time_s / self.task.duration_s
+
+    @property
+    def phase(self) -> int:
+        """Index of the contact phase now (the last one after the task's duration)."""
+        share = min(self.task_share, 1.0)
+        for i, p in enumerate(self.task.phases):
+            if p.start <= share < p.end:
+                return i
+        return len(self.task.phases) - 1
+
+    @property
+    def scheduled_areas(self) -> NDArray[np.bool_]:
+        """Which of ``area_names`` the schedule puts on the ground now."""
+        wanted = self.task.phases[self.phase].areas
+        return np.array([a in wanted for a in self.area_names])
+
+    @property
+    def area_heights(self) -> FloatArray:
+        """Height of every task area's centre above the ground, m."""
+        return self.data.site_xpos[self.area_sites, 2].copy()
+
+    @property
+    def touching_areas(self) -> NDArray[np.bool_]:
+        """Which task areas are on the ground (centre within ``contact_height_m``)."""
+        return self.area_heights <= self.config.contact_height_m
+
+    def forbidden_contact(self) -> bool:
+        """Whether a body part that may not touch the ground does."""
+        ncon = self.data.ncon
+        if ncon == 0:
+            return False
+        geoms = self.data.contact.geom[:ncon]
+        return not bool(np.all(self.allowed_geom[geoms]))
+
+    def _to_local(self, v: FloatArray) -> FloatArray:
+        return v @ self.root_rotation
+
+    def _simulation_features(self) -> dict[str, FloatArray]:
+        return {
+            "joint_angles": self.data.qpos[7:],
+            "root_quat": self.data.qpos[3:7],
+            "joint_velocities": self.data.qvel[6:],
+            "end_effectors": self.data.site_xpos[self.ee_sites],
+            "com": self.com_position,
+        }
+
+    # ----------------------------------------------------------------------- observation
+    def _observation_structure(self) -> dict[str, int]:
+        m = self.model
+        structure = {
+            "root_height": 1,
+            "gravity": 3,
+            "root_linear_velocity": 3,
+            "root_angular_velocity": 3,
+            "joint_angles": m.nq - 7,
+            "joint_velocities": m.nv - 6,
+            "end_effectors": 3 * len(self.ee_sites),
+            "com": 3,
+            "com_velocity": 3,
+            "area_heights": len(self.area_names),
+            "task_share": 1,
+            "phase": len(self.task.phases),
+            "scheduled_areas": len(self.area_names),
+            "target": 3,
+        }
+        if self.reference is not None:
+            structure["reference"] = (m.nq - 7 + 9) * len(self.config.reference_horizons)
+        structure["avatar"] = 5 + len(armor_catalogue())
+        return structure
+
+    @property
+    def observation_slices(self) -> dict[str, slice]:
+        """Slice of the observation vector of every entry of ``observation_structure``."""
+        out, start = {}, 0
+        for name, size in self.observation_structure.items():
+            out[name] = slice(start, start + size)
+            start += size
+        return out
+
+    def _avatar_features(self) -> FloatArray:
+        a = self.config.avatar
+        armor = [float(p in a.armor) for p in armor_catalogue()]
+        return np.array(
+            [
+                a.stature_m,
+                a.mass_kg / 100.0,
+                float(a.sex == "female"),
+                a.backpack_kg / 100.0,
+                self.config.rifle.stock_length,
+                *armor,
+            ]
+        )
+
+    def _reference_observation(self) -> FloatArray:
+        rot = self.root_rotation
+        root = self.root_position
+        parts = []
+        for h in self.config.reference_horizons:
+            i = min(self.step_count + h, len(self._ref_qpos) - 1)
+            q = self._ref_qpos[i]
+            ref_rot = np.empty(9)
+            mujoco.mju_quat2Mat(ref_rot, q[3:7])
+            relative = rot.T @ ref_rot.reshape(3, 3)
+            parts += [q[7:], (q[:3] - root) @ rot, relative[:, :2].T.ravel()]
+        return np.concatenate(parts)
+
+    def _get_obs(self) -> FloatArray:
+        d = self.data
+        rot = self.root_rotation
+        root = self.root_position
+        phase = np.zeros(len(self.task.phases))
+        phase[self.phase] = 1.0
+        parts = [
+            [root[2]],
+            -rot[2],  # world down (0, 0, -1) in the pelvis frame
+            d.qvel[:3] @ rot,
+            d.qvel[3:6],
+            d.qpos[7:],
+            d.qvel[6:],
+            ((d.site_xpos[self.ee_sites] - root) @ rot).ravel(),
+            (self.com_position - root) @ rot,
+            self.com_velocity @ rot,
+            self.area_heights,
+            [self.task_share],
+            phase,
+            self.scheduled_areas.astype(float),
+            (self.target - d.site_xpos[self.eye_site]) @ rot,
+        ]
+        if self.reference is not None:
+            parts.append(self._reference_observation())
+        parts.append(self._avatar_obs)
+        return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
+
+    # --------------------------------------------------------------------- contact work
+    def _contact_areas(self, active: NDArray[np.bool_]) -> list[ContactArea]:
+        """Touching areas as rectangles on horizontal planes through their sites (world).
+
+        An area on the ground is fixed there (seed tables 4.1-4.3): it is built from its site
+        at touchdown and kept while its site stays within :data:`AREA_DRIFT_M` and
+        :data:`AREA_TURN_COS` of that pose, so the contact solvers see the same areas from
+        step to step (and reuse their factorisations and optimal bases).
+        """
+        d = self.data
+        kept: dict[int, ContactArea] = {}
+        for i in np.flatnonzero(active).tolist():
+            s = self.area_sites[i]
+            frame = d.site_xmat[s].reshape(3, 3)
+            axis = frame[:, 0].copy()
+            axis[2] = 0.0
+            if axis @ axis < 1e-6:
+                axis = frame[:, 1].copy()
+                axis[2] = 0.0
+            axis /= math.sqrt(axis @ axis)
+            center = d.site_xpos[s]
+            area = self._fixed_areas.get(i)
+            if (
+                area is None
+                or float(np.sum((area.center - center) ** 2)) > AREA_DRIFT_M**2
+                or float(area.e1 @ axis) < AREA_TURN_COS
+            ):
+                area = ContactArea.rectangle(
+                    center.copy(),
+                    self.area_sizes[i],
+                    (0.0, 0.0, 1.0),
+                    axis,
+                    GROUND_MU,
+                    name=self.area_names[i],
+                )
+            kept[i] = area
+        self._fixed_areas = kept
+        return list(kept.values())
+
+    def _margin_point(self, areas: list[ContactArea]) -> FloatArray:
+        key = tuple(id(a) for a in areas)
+        if key != self._margin_key:
+            self._margin_key = key
+            self._margin_about = np.mean([a.center for a in areas], axis=0)
+        return self._margin_about
+
+    def _support_polygon(self, areas: list[ContactArea]) -> tuple[FloatArray, FloatArray]:
+        """Outward unit normals and offsets of the edges of the areas' horizontal hull."""
+        key = tuple(id(a) for a in areas)
+        if key != self._hull_key:
+            points = np.concatenate([a.world_vertices()[:, :2] for a in areas])
+            hull = points[ConvexHull(points).vertices]  # counter-clockwise
+            edges = np.roll(hull, -1, axis=0) - hull
+            normals = np.column_stack([edges[:, 1], -edges[:, 0]])
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+            self._hull = (normals, np.einsum("ij,ij->i", normals, hull))
+            self._hull_key = key
+        return self._hull
+
+    def _support_excess(
+        self, areas: list[ContactArea], ige_about: FloatArray, about: FloatArray
+    ) -> float:
+        """How far the ZMP of the needed contact wrench lies outside the support polygon, m.
+
+        For coplanar horizontal areas a feasible partition needs an upward contact force and
+        the ZMP inside the convex hull of the areas (sec. 4.2, theorem 4.1); areas at heights
+        ``dz`` apart widen that by ``mu dz`` (friction forces' moments). This check costs
+        microseconds, where OSQP may take thousands of iterations to
+        prove infeasibility. ``inf`` when the ground would have to pull, 0 when inside (or
+        within :data:`ZMP_SLACK_M`, left to the QP).
+        """
+        fz = -ige_about[2]
+        if fz <= 0.0:
+            return math.inf
+        zmp = np.array([about[0] + ige_about[4] / fz, about[1] - ige_about[3] / fz])
+        normals, offsets = self._support_polygon(areas)
+        outside = float(np.max(normals @ zmp - offsets))
+        # Areas at different heights: friction forces there move the ZMP by up to mu dz.
+        heights = [a.center[2] for a in areas]
+        slack = ZMP_SLACK_M + GROUND_MU * (max(heights) - min(heights))
+        return outside if outside > slack else 0.0
+
+    def _unsupported(
+        self,
+        ige: FloatArray,
+        com: FloatArray,
+        scheduled: NDArray[np.bool_],
+        touching: NDArray[np.bool_],
+        active: NDArray[np.bool_],
+        areas: list[ContactArea],
+        about: FloatArray,
+        ige_about: FloatArray,
+        excess: float,
+    ) -> dict[str, Any]:
+        """Contact result when the ZMP test proves that no feasible partition exists."""
+        fz = -ige_about[2]
+        if math.isinf(excess):
+            violation = float(np.linalg.norm(ige_about[:3]))
+        else:
+            violation = fz * excess / self.config.avatar.stature_m
+        return {
+            "ige_wrench": ige,
+            "com": com,
+            "scheduled": scheduled,
+            "touching": touching,
+            "active": active,
+            "wrenches": np.zeros((len(self.area_names), 6)),
+            "tau": self._tau_free[6:].copy(),
+            "margins": np.full(10, -violation),
+            "violation": violation,
+            "feasible": False,
+            "areas": areas,
+            "objective": "zmp_outside",
+            "about": about,
+            "ige_about": ige_about,
+        }
+
+    def _contact_analysis(self, qvel_before: FloatArray) -> dict[str, Any]:
+        """Re-partition the IGE wrench of the realised step among the touching areas."""
+        m, d = self.model, self.data
+        np.subtract(d.qvel, qvel_before, out=self._qacc)
+        self._qacc /= self.config.control_dt
+        mujoco.mj_mulM(m, d, self._tau_free, self._qacc)
+        self._tau_free += d.qfrc_bias
+        tau_free = self._tau_free
+        rot = self.root_rotation
+        root = self.root_position
+        com = self.com_position.copy()
+        force = tau_free[:3].copy()  # net contact force needed, world
+        moment = rot @ tau_free[3:6] + _cross(root - com, force)  # about the CoM, world
+        ige = -np.concatenate([force, moment])
+        scheduled = self.scheduled_areas
+        touching = self.touching_areas
+        active = scheduled & touching
+        n_areas = len(self.area_names)
+        wrenches = np.zeros((n_areas, 6))
+        areas: list[ContactArea] = []
+        about = com
+        ige_about = ige
+        objective = "none"
+        if not active.any():
+            tau = tau_free[6:].copy()
+            margins = np.full(10, -np.inf)
+            violation = float(np.linalg.norm(force))
+            feasible = False
+        else:
+            areas = self._contact_areas(active)
+            jac = np.empty((len(areas), 6, N_JOINTS))
+            for k, i in enumerate(np.flatnonzero(active).tolist()):
+                body = self.area_bodies[i]
+                mujoco.mj_jac(m, d, self._jacp, self._jacr, areas[k].center, body)
+                jac[k, :3] = self._jacp[:, 6:]
+                jac[k, 3:] = self._jacr[:, 6:]
+            # Margins about a ground point (the mean area centre): moment margins do not
+            # depend on it, and a force perturbation acting on the ground measures slipping.
+            about = self._margin_point(areas)
+            ige_about = ige.copy()
+            ige_about[3:] += _cross(com - about, ige[:3])
+            # The wrench-norm QP (well conditioned, and solved by its cached active set while
+            # the areas stay put) decides whether a feasible partition exists; only then is
+            # the effort QP solved. Warm-started OSQP on the effort objective can stop with a
+            # balance residual above the feasibility tolerance near the edge of the feasible
+            # set: the wrench-norm partition (feasible, its effort an upper bound) is kept then.
+            excess = self._support_excess(areas, ige_about, about)
+            if excess > 0.0:
+                return self._unsupported(
+                    ige, com, scheduled, touching, active, areas, about, ige_about, excess
+                )
+            result = repartition(ige_about, about, areas, "wrench_norm")
+            objective = "wrench_norm"
+            if result.feasible:
+                effort = repartition(ige_about, about, areas, tau_free=tau_free[6:], jacobians=jac)
+                if effort.feasible:
+                    result, objective = effort, "effort"
+            wrenches[active] = result.wrenches
+            tau = tau_free[6:] - np.einsum("kij,ki->j", jac, result.wrenches)
+            if result.feasible:
+                margins = stability_margins(ige_about, about, areas).as_array()
+                margins[np.isnan(margins)] = -np.inf  # no value of that component is feasible
+            else:
+                # No feasible partition: every margin is minus the distance to feasibility.
+                margins = np.full(10, -result.violation)
+            violation = result.violation
+            feasible = result.feasible
+        return {
+            "ige_wrench": ige,
+            "com": com,
+            "scheduled": scheduled,
+            "touching": touching,
+            "active": active,
+            "wrenches": wrenches,
+            "tau": tau,
+            "margins": margins,
+            "violation": violation,
+            "feasible": feasible,
+            "areas": areas,
+            "objective": objective,
+            "about": about,
+            "ige_about": ige_about,
+        }
+
+    # ----------------------------------------------------------------------------- reward
+    def _reward_terms(self) -> dict[str, float]:
+        """Raw, unweighted reward terms of this step (see the class docstring)."""
+        c = self._last_contact
+        cfg = self.config.reward
+        terms: dict[str, float] = {}
+        if self.reference is not None:
+            sim = self._simulation_features()
+            ref = self._reference_features(self.step_count)
+            terms["pose"] = rewards.pose_reward(sim, ref, cfg.pose_k)
+            terms["velocity"] = rewards.velocity_reward(sim, ref, cfg.velocity_k)
+            terms["end_effector"] = rewards.end_effector_reward(sim, ref, cfg.end_effector_k)
+            terms["com"] = rewards.com_reward(sim, ref, cfg.com_k)
+        if self.task.aim:
+            terms["aim"] = rewards.exp_kernel(self.aim_error_rad, cfg.aim_k)
+        terms["contacts"] = rewards.contact_share(c["scheduled"], c["touching"])
+        terms["effort"] = rewards.dynamic_effort(c["tau"])
+        terms["discomfort"] = rewards.joint_discomfort(
+            self.data.qpos[7:], self.joint_lower, self.joint_upper, cfg.discomfort_k
+        )
+        tipping, slipping = rewards.normalised_margins(
+            c["margins"], self.body_weight_n, self.config.avatar.stature_m, cfg.margin_clip
+        )
+        terms["tipping_margin"] = tipping
+        terms["slipping_margin"] = slipping
+        terms["ncm_violation"] = c["violation"] / self.body_weight_n
+        terms["alive"] = 1.0
+        return terms
+
+    def _weighted(self, terms: Mapping[str, float]) -> dict[str, float]:
+        scales = self.config.reward.scales
+        return {name: scales[name] * value for name, value in terms.items()}
+
+    def _tracking_lost(self) -> bool:
+        if self.reference is None:
+            return False
+        i = min(self.step_count, len(self._ref_qpos) - 1)
+        err = np.linalg.norm(self.data.site_xpos[self.ee_sites] - self._ref_ee[i], axis=1)
+        root_err = np.linalg.norm(self.root_position - self._ref_qpos[i, :3])
+        return bool(max(float(err.max()), float(root_err)) > self.config.tracking_limit_m)
+
+    # ------------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[FloatArray, dict[str, Any]]:
+        """Start an episode; ``options`` may hold ``target`` (x, y, z) for this episode."""
+        super().reset(seed=seed)
+        self._write_recording()
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        if self.reference is not None:
+            d.qpos[:] = self._ref_qpos[0]
+            d.qvel[:] = self._ref_qvel[0]
+        else:
+            d.qpos[:] = self.initial_qpos()
+        noise = self.config.reset_noise_rad
+        d.qpos[7:] += self.np_random.uniform(-noise, noise, size=m.nq - 7)
+        d.qpos[7:] = np.clip(d.qpos[7:], self.joint_lower, self.joint_upper)
+        d.qvel[6:] += self.np_random.uniform(-noise, noise, size=m.nv - 6)
+        if options and "target" in options:
+            self.target = np.asarray(target_point("options['target']", options["target"]))
+        elif self.config.target is not None:
+            self.target = self.config.target.sample(self.np_random)
+        else:
+            self.target = np.asarray(self._default_target(), dtype=float)
+        self.time_s = 0.0
+        self.step_count = 0
+        mujoco.mj_forward(m, d)
+        self._warnings = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._episode = []
+        self._fixed_areas = {}
+        # The re-partition QPs are warm-started from the last solve in the process; starting
+        # every episode cold makes an episode a function of its seed and actions alone.
+        clear_cache()
+        self._record_frame({})
+        return self._get_obs(), {"target": self.target.copy()}
+
+    def initial_qpos(self) -> FloatArray:
+        """Start posture without a reference (the task's; standing by default)."""
+        return self.human.standing_qpos()
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+        """One control step: physics, contact re-partition and margins, reward, termination."""
+        start = time.perf_counter()
+        m, d = self.model, self.data
+        d.ctrl[:] = self._ctrl_from_action(action)
+        qvel_before = d.qvel.copy()
+        for _ in range(self.config.frame_skip):
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step1(m, d)
+        self.time_s += self.config.control_dt
+        self.step_count += 1
+        unstable = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > self._warnings
+        contact_start = time.perf_counter()
+        if unstable:
+            self._warnings = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+            self._last_contact = self._empty_contact()
+        else:
+            self._last_contact = self._contact_analysis(qvel_before)
+        self.contact_seconds += time.perf_counter() - contact_start
+        terms = self._reward_terms()
+        weighted = self._weighted(terms)
+        reward = float(sum(weighted.values()))
+        forbidden = self.forbidden_contact()
+        lost = self._tracking_lost()
+        terminated = bool(unstable or forbidden or lost)
+        c = self._last_contact
+        info: dict[str, Any] = {f"reward_{k}": v for k, v in weighted.items()}
+        info.update(
+            {
+                "terms": terms,
+                "phase": self.phase,
+                "time_s": self.time_s,
+                "active_areas": [
+                    a for a, on in zip(self.area_names, c["active"], strict=True) if on
+                ],
+                "contact_wrenches": c["wrenches"],
+                "joint_torques": c["tau"],
+                "margins": c["margins"],
+                "ncm_feasible": c["feasible"],
+                "repartition_objective": c["objective"],
+                "ncm_violation_n": c["violation"],
+                "aim_error_deg": math.degrees(self.aim_error_rad),
+                "forbidden_contact": forbidden,
+                "tracking_lost": lost,
+                "unstable": unstable,
+            }
+        )
+        obs = self._get_obs()
+        if not np.all(np.isfinite(obs)):
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+            terminated = True
+        self._record_frame(c)
+        if self.render_mode == "human":
+            self.render()
+        self.step_seconds += time.perf_counter() - start
+        return obs, reward, terminated, False, info
+
+    def _empty_contact(self) -> dict[str, Any]:
+        n = len(self.area_names)
+        zeros = np.zeros(n, dtype=bool)
+        return {
+            "ige_wrench": np.zeros(6),
+            "com": self.com_position.copy(),
+            "scheduled": self.scheduled_areas,
+            "touching": zeros,
+            "active": zeros,
+            "wrenches": np.zeros((n, 6)),
+            "tau": np.zeros(N_JOINTS),
+            "margins": np.full(10, -np.inf),
+            "violation": self.body_weight_n,
+            "feasible": False,
+            "areas": [],
+            "objective": "none",
+            "about": self.com_position.copy(),
+            "ige_about": np.zeros(6),
+        }
+
+    # -------------------------------------------------------------------------- render
+    def render(self) -> NDArray[np.uint8] | None:
+        """``rgb_array``: an image from a camera following the CoM; ``human``: the viewer."""
+        if self.render_mode == "rgb_array":
+            if self._renderer is None:
+                from predyn.envs.render import make_renderer
+
+                self._renderer = make_renderer(self.model, *RENDER_SIZE_PX)
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            cam.lookat[:] = self.com_position
+            cam.azimuth, cam.elevation, cam.distance = 90.0, -10.0, 3.2
+            self._renderer.update_scene(self.data, camera=cam)
+            return np.asarray(self._renderer.render(), dtype=np.uint8).copy()
+        if self.render_mode == "human":
+            if self._viewer is None:
+                from mujoco import viewer
+
+                self._viewer = viewer.launch_passive(self.model, self.data)
+            self._viewer.sync()
+        return None
+
+    def close(self) -> None:
+        """Write a pending recording and free the renderer and viewer."""
+        self._write_recording()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+    # ----------------------------------------------------------------------- recording
+    def _record_frame(self, contact: Mapping[str, Any]) -> None:
+        if self.config.record_path is None:
+            return
+        self._episode.append(
+            {
+                "time": self.time_s,
+                "qpos": self.data.qpos.copy(),
+                "wrenches": contact.get("wrenches", np.zeros((len(self.area_names), 6))),
+                "centers": self.data.site_xpos[self.area_sites].copy(),
+                "margins": contact.get("margins", np.full(10, -np.inf)),
+            }
+        )
+
+    def _write_recording(self) -> Path | None:
+        if self.config.record_path is None or len(self._episode) < 2:
+            return None
+        from predyn.envs.recording import record_motion
+
+        frames = self._episode
+        self._episode = []
+        times = np.array([f["time"] for f in frames])
+        qpos = np.array([f["qpos"] for f in frames])
+        arrows = {}
+        for i, name in enumerate(self.area_names):
+            wrench = np.array([f["wrenches"][i] for f in frames])  # (T, 6)
+            centers = np.array([f["centers"][i] for f in frames])  # (T, 3)
+            origin = centers.copy()
+            fz = wrench[:, 2]
+            has_force = fz > 1e-6
+            # NCM point on a horizontal area: the moment about it has no horizontal part.
+            origin[has_force, 0] += -wrench[has_force, 4] / fz[has_force]
+            origin[has_force, 1] += wrench[has_force, 3] / fz[has_force]
+            arrows[name] = np.stack([origin, wrench[:, :3] * FORCE_ARROW_M_PER_N], axis=1)
+        folder = Path(self.config.record_path)
+        path = folder / f"{self.task.name}_episode_{self._episode_index:04d}.rrd"
+        self._episode_index += 1
+        record_motion(self.model, qpos, times, path, arrows=arrows)
+        margins = np.array([f["margins"] for f in frames])
+        np.savez_compressed(path.with_suffix(".margins.npz"), times=times, margins=margins)
+        return path
