@@ -13,10 +13,10 @@ from predyn.envs.tasks.spec import TaskSpec
 class KneelEnv(PredynEnv):
     """Kneel from standing and aim: the right foot steps back, its toes and the knee go down.
 
-    The contact schedule of table 4.1 over 1.6 s: (a) both feet, (b) the left foot alone while
-    the right foot steps back, (c) the ball of the right foot (``right_toe``) down, (d) the
-    right knee down. The rifle is held at the pistol grip (type 1). Default target
-    (10, 0, 0.95) m.
+    The contact schedule of table 4.1 over the task's duration (``KNEEL.duration_s``): (a) both
+    feet, (b) the left foot alone while the right foot steps back, (c) the ball of the right
+    foot (``right_toe``) down, (d) the right knee down. The rifle is held at the pistol grip
+    (type 1). Default target (10, 0, 0.95) m.
     """
 
     __doc__ = (

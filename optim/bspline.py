@@ -94,4 +94,4 @@ class SplineGrid:
         """Control points ``(n_control, n)`` whose profiles fit ``values`` ``(len(times), n)``."""
         t = self.times if times is None else times
         control, *_ = np.linalg.lstsq(self.basis(t, 0), values, rcond=None)
-        return control
+        return np.asarray(control, dtype=np.float64)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -98,7 +99,10 @@ def predict(
         progress("  warm start from the previous solution")
     else:
         progress("  initial guess: inverse-kinematics posture")
-        x0, warm_solution = problem.initial_guess(initial_final_pose(human, task, target_v)), None
+        final_qpos = initial_final_pose(human, task, target_v)
+        if task.start == "standing":
+            final_qpos = _final_posture(human, task, target_v, config, final_qpos, progress)
+        x0, warm_solution = problem.initial_guess(final_qpos), None
     progress("solving with IPOPT")
     solution = solve(problem, x0, warm_solution)
     progress(
@@ -112,3 +116,16 @@ def predict(
         progress(f"writing results to {out}")
         paths = write_outputs(problem, solution, figures, report, out)
     return Prediction(problem, solution, figures, report, paths)
+
+
+def _final_posture(human: HumanModel, task: TaskSpec, target: NDArray[np.float64],
+                   config: SolverConfig, guess: NDArray[np.float64],
+                   progress: Callable[[str], object]) -> NDArray[np.float64]:
+    """Solve the task's final posture alone (static, last contacts) for the motion's guess."""
+    posture = PredictiveProblem(human, task.final_posture(), target,
+                                replace(config, n_nodes=None, n_control=None, print_level=0,
+                                        max_iter=max(config.max_iter, 1000)))
+    solution = solve(posture, posture.initial_guess(guess))
+    progress(f"  final posture first: {solution.status} after {solution.iterations} iterations, "
+             f"{solution.seconds:.1f} s")
+    return solution.qpos[-1] if solution.max_violation < 1e-3 else guess

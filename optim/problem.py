@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from predyn.envs.contact import ContactArea
 from predyn.envs.human.contact_areas import BodyContactArea, body_contact_areas
+from predyn.envs.human.joints import JOINT_NAMES
 from predyn.envs.human.model import HumanModel
 from predyn.envs.human.skeleton import build_body_plan
 from predyn.envs.tasks import TaskSpec
@@ -111,9 +112,6 @@ class SolverConfig:
     constraint_tol: float = 1e-6
     hessian: Literal["exact", "limited-memory"] = "exact"
     mu_strategy: Literal["monotone", "adaptive"] = "monotone"
-    graph: Literal["MX", "SX"] = "SX"
-    """CasADi graph of the NLP: ``MX`` calls one dynamics function per node (fast to build),
-    ``SX`` expands everything into one expression (slower to build)."""
     print_level: int = 0
     """IPOPT's print level: 0 silent, 5 one line per iteration."""
     eye_on_line_m: float = 0.005
@@ -132,6 +130,14 @@ class Constraint:
     g: Any  # SX column
     lb: NDArray[np.float64]
     ub: NDArray[np.float64]
+
+
+_LEG_JOINT_PARTS = ("hip", "knee", "ankle", "toe")
+
+
+def _smoothstep(s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``10 s^3 - 15 s^4 + 6 s^5``: 0 to 1 with zero slope and curvature at both ends."""
+    return s**3 * (10 - 15 * s + 6 * s**2)
 
 
 def _is_flat(area_name: str) -> bool:
@@ -182,7 +188,7 @@ class PredictiveProblem:
     def _build(self) -> None:
         grid, cfg, nv = self.grid, self.config, self.nv
         n_nodes, n_areas = grid.n_nodes, len(self.area_names)
-        sym = ca.MX if cfg.graph == "MX" else ca.SX
+        sym = ca.SX
         control = sym.sym("control", grid.n_control, nv)
         wrench = sym.sym("wrench", 6 * n_areas, n_nodes)
         self.x = ca.vertcat(ca.vec(control), ca.vec(wrench))
@@ -533,9 +539,19 @@ class PredictiveProblem:
             start = final.copy()
         final[3] = start[3] + np.arctan2(np.sin(final[3] - start[3]), np.cos(final[3] - start[3]))
         s = self.grid.times / self.grid.duration
-        blend = s**3 * (10 - 15 * s + 6 * s**2)  # smoothstep: static at both ends
-        values = start[None, :] + blend[:, None] * (final - start)[None, :]
+        # The base and legs reach their final configuration by the start of the next-to-last
+        # contact phase (when the last feet contacts land); the upper body over the whole motion.
+        phases = self.task.phases
+        legs_done = phases[-2].start if len(phases) >= 3 else 1.0
+        blend_all = _smoothstep(s)
+        blend_legs = _smoothstep(np.clip(s / legs_done, 0.0, 1.0))
+        blend = np.repeat(blend_all[:, None], self.nv, axis=1)
+        lower = [0, 1, 2, 3, 4, 5] + [N_BASE + i for i, name in enumerate(JOINT_NAMES)
+                                      if any(p in name for p in _LEG_JOINT_PARTS)]
+        blend[:, lower] = blend_legs[:, None]
+        values = start[None, :] + blend * (final - start)[None, :]
         control = self.grid.fit(values)
+        control[:3], control[-3:] = start, final  # exactly static at both ends
         wrench = np.zeros((6 * len(self.area_names), self.grid.n_nodes))
         for k in range(self.grid.n_nodes):
             n_on = max(1, int(self.active[k].sum()))
@@ -556,6 +572,7 @@ class PredictiveProblem:
             rot = data.site(site).xmat.reshape(3, 3)
             return data.site(site).xpos[:2].copy(), float(np.arctan2(rot[1, 0], rot[0, 0]))
 
+        assert self.start_qpos is not None  # set in __post_init__
         start = coordinates_from_qpos(self.start_qpos)
         p_start, yaw_start = foot_pose(self.start_qpos)
         p_final, yaw_final = foot_pose(final_qpos)

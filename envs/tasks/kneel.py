@@ -12,7 +12,7 @@ LEFT_FOOT = ("left_sole", "left_toe")
 KNEEL = TaskSpec(
     name="kneel",
     description="Kneel on the right knee from standing and aim (tables 4.1, 5.4; sec. 5.12.2).",
-    duration_s=1.6,
+    duration_s=3.0,
     phases=(
         ContactPhase(0.0, 0.15, (*LEFT_FOOT, "right_sole", "right_toe"), "(a) both feet"),
         ContactPhase(0.15, 0.4, LEFT_FOOT, "(b) left foot, right foot steps back"),

@@ -8,7 +8,7 @@ does not move and its normal points up for as long as it stays in contact (seed 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,6 +58,17 @@ class TaskSpec:
     ``free``: the start posture is predicted too (static, with the first phase's contacts)."""
     n_control: int = 8
     n_nodes: int = 16
+
+    def final_posture(self) -> TaskSpec:
+        """The task reduced to its final posture: the last phase's contacts, held still.
+
+        Solving it first gives the full motion a balanced end posture to start from.
+        """
+        last = self.phases[-1]
+        return replace(self, name=f"{self.name}_posture",
+                       description=f"final posture of {self.name}", duration_s=1.0,
+                       phases=(ContactPhase(0.0, 1.0, last.areas, last.label),), start="free",
+                       n_control=4, n_nodes=3)
 
     def areas_at(self, share: float) -> tuple[str, ...]:
         """Areas on the ground at a time share in [0, 1] (phases are half-open but the last)."""
