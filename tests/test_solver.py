@@ -9,10 +9,10 @@ import pytest
 
 from predyn.envs.human.model import HumanModel
 from predyn.envs.reference import load_reference
+from predyn.envs.tasks import AIM
 from predyn.optim.dynamics import N_BASE
 from predyn.optim.predict import UnreachableTarget, check_target, predict
 from predyn.optim.problem import SolverConfig
-from predyn.envs.tasks import AIM
 
 COARSE = {"n_nodes": 5, "n_control": 4, "max_iter": 1500}
 
@@ -45,13 +45,31 @@ def test_aim_solves_and_meets_every_constraint(aim):
 
 @pytest.mark.slow
 def test_outputs_are_written(aim):
-    for label in ("reference", "report", "joints plot", "wrenches plot", "contact plot",
-                  "recording"):
+    for label in (
+        "reference",
+        "report",
+        "joints plot",
+        "wrenches plot",
+        "contact plot",
+        "recording",
+    ):
         assert aim.paths[label].exists() and aim.paths[label].stat().st_size > 500, label
     report = json.loads(aim.paths["report"].read_text())
-    for key in ("task", "avatar", "target", "npoa_angle_deg", "effort", "discomfort",
-                "peak_torque", "min_ncm_margin", "max_friction_ratio", "ncm_violation_max",
-                "solver_status", "iterations", "solve_seconds"):
+    for key in (
+        "task",
+        "avatar",
+        "target",
+        "npoa_angle_deg",
+        "effort",
+        "discomfort",
+        "peak_torque",
+        "min_ncm_margin",
+        "max_friction_ratio",
+        "ncm_violation_max",
+        "solver_status",
+        "iterations",
+        "solve_seconds",
+    ):
         assert key in report, key
     ref = load_reference(aim.paths["reference"])
     assert ref.qpos.shape == (5, 56) and ref.task == "aim"
@@ -77,18 +95,37 @@ def test_fixing_the_azimuth_away_from_the_optimum_costs_more(human, aim):
     assert forced.solution.objective > aim.solution.objective
 
 
-@pytest.mark.parametrize("target, words", [
-    ((0.5, 0.2, 1.4), "at least"), ((10.0, 0.0, -1.0), "below the ground"),
-    ((3.0, 0.0, 30.0), "elevation"),
-])
+@pytest.mark.parametrize(
+    "target, words",
+    [
+        ((0.5, 0.2, 1.4), "at least"),
+        ((10.0, 0.0, -1.0), "below the ground"),
+        ((3.0, 0.0, 30.0), "elevation"),
+    ],
+)
 def test_unreachable_targets_are_refused(target, words):
     with pytest.raises(UnreachableTarget, match=words):
         check_target(AIM, np.array(target))
 
 
 def test_cli_unreachable_target_exits_with_a_message(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "predyn", "solve", "aim", "--target", "0.3",
-                             "0", "1", "--out", str(tmp_path)], capture_output=True, text=True,
-                            timeout=300)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "predyn",
+            "solve",
+            "aim",
+            "--target",
+            "0.3",
+            "0",
+            "1",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 2
     assert "error" in result.stderr and "Traceback" not in result.stderr
