@@ -1,0 +1,68 @@
+"""Solve times of the predictive-dynamics solver, cold and warm-started, and its contact checks.
+
+    python benchmarks/solve.py [--tasks aim kneel] [--coarse]
+
+For each task at its default target: the time to build the NLP and its exact derivatives, the
+cold solve (from the inverse-kinematics guess) and a warm solve from that solution for a
+neighbouring target (0.5 m to the left, 0.1 m up); iterations; whether every node meets NCM,
+friction (mu = 0.8) and torsion to 1e-6 of body weight; and the natural-point-of-aim angle next
+to the seed's (about 30 degrees standing, 42 kneeling) and the field manual's (45 kneeling).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from predyn.envs.human.model import HumanModel
+from predyn.envs.tasks import get_task
+from predyn.optim.predict import predict
+from predyn.optim.problem import SolverConfig
+
+SEED_NPOA_DEG = {"aim": 30.0, "kneel": 42.0}
+FIELD_MANUAL_NPOA_DEG = {"kneel": 45.0}
+NEIGHBOUR_OFFSET_M = np.array([0.0, 0.5, 0.1])
+
+
+def main() -> None:
+    """Run the benchmark and print one block per task."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["aim"], choices=["aim", "kneel"])
+    parser.add_argument("--coarse", action="store_true", help="5 nodes, 4 control points")
+    args = parser.parse_args()
+    grid = {"n_nodes": 5, "n_control": 4} if args.coarse else {}
+    human = HumanModel()
+    for name in args.tasks:
+        task = get_task(name)
+        config = SolverConfig(**grid)
+        start = time.perf_counter()
+        cold = predict(name, human, None, config)
+        cold_total = time.perf_counter() - start
+        start = time.perf_counter()
+        near = np.asarray(task.default_target) + NEIGHBOUR_OFFSET_M
+        warm = predict(name, human, near, config, warm=cold)
+        warm_total = time.perf_counter() - start
+        weight = cold.problem.weight
+        print(f"== {name} ({cold.problem.grid.n_nodes} nodes, "
+              f"{cold.problem.grid.n_control} control points)")
+        print(f"cold: {cold.solution.status}, {cold.solution.iterations} iterations, "
+              f"solve {cold.solution.seconds:.1f} s, with build {cold_total:.1f} s")
+        print(f"warm: {warm.solution.status}, {warm.solution.iterations} iterations, "
+              f"solve {warm.solution.seconds:.1f} s, with build {warm_total:.1f} s; "
+              f"ratio cold/warm solve {cold.solution.seconds / warm.solution.seconds:.1f}")
+        for label, p in (("cold", cold), ("warm", warm)):
+            ok = p.figures.ncm_violation_max <= 1e-6 * weight
+            print(f"{label}: NCM/friction/torsion rows violated by at most "
+                  f"{p.figures.ncm_violation_max:.2e} N ({'ok' if ok else 'NOT ok'} at 1e-6 of "
+                  f"body weight); friction ratio {p.figures.max_friction_ratio:.3f}; smallest NCM "
+                  f"margin {p.figures.min_ncm_margin_m * 1000:.1f} mm")
+        seed = SEED_NPOA_DEG.get(name)
+        manual = FIELD_MANUAL_NPOA_DEG.get(name)
+        print(f"natural point of aim: {cold.report['npoa_angle_deg']:.1f} deg (seed ~{seed} deg"
+              + (f", field manual {manual} deg" if manual else "") + ")")
+
+
+if __name__ == "__main__":
+    main()
