@@ -131,10 +131,26 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     avatar, rifle = _avatar_and_rifle(args)
     start = time.perf_counter()
-    outputs = run_demo(avatar, rifle, Path(args.out), progress=print)
-    print(f"done in {time.perf_counter() - start:.1f} s; results in {Path(args.out).resolve()}:")
+    out = Path(args.out)
+    outputs = run_demo(avatar, rifle, out, progress=print)
+    if not args.no_solve:
+        from predyn.envs.human.model import HumanModel
+        from predyn.optim.predict import predict
+        from predyn.optim.problem import SolverConfig
+
+        print("predicting aim while standing with the solver (a few minutes)")
+        result = predict(
+            "aim", HumanModel(avatar, rifle), None, SolverConfig(), out / "aim", progress=print
+        )
+        report = result.report
+        print(
+            f"  natural point of aim {report['npoa_angle_deg']:.1f} deg, aim error "
+            f"{report['aim_error_deg']:.2g} deg, effort {report['effort']:.0f} N^2 m^2 s"
+        )
+        outputs |= {f"aim {label}": path for label, path in result.paths.items()}
+    print(f"done in {time.perf_counter() - start:.1f} s; results in {out.resolve()}:")
     for label, path in outputs.items():
-        print(f"  {label:<12} {path}")
+        print(f"  {label:<18} {path}")
     return 0
 
 
@@ -279,6 +295,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/demo", help="output folder")
+    p.add_argument(
+        "--no-solve",
+        action="store_true",
+        help="skip the solver run (aim while standing), pictures only",
+    )
     p.set_defaults(func=_cmd_demo)
     return parser
 

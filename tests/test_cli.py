@@ -49,7 +49,7 @@ def test_model_writes_mjcf(tmp_path, capsys):
 
 
 def test_demo_writes_pictures_and_recording(tmp_path):
-    result = run("demo", "--out", str(tmp_path))
+    result = run("demo", "--no-solve", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     for name in ("santos.xml", "poses.png", "poses.rrd", "summary.json"):
         path = tmp_path / name
