@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 from numpy.typing import NDArray
 
+from predyn.envs.human.anthropometry import Inertia
 from predyn.envs.human.avatar import Avatar
 from predyn.envs.human.contact_areas import (
     RIFLE_BODY,
@@ -70,13 +71,14 @@ def joint_ranges_deg(avatar: Avatar) -> NDArray[np.float64]:
     return out
 
 
-def _inertial(parent: ET.Element, body: BodySpec) -> None:
-    i = body.inertia.inertia
+def _inertial(parent: ET.Element, inertia: Inertia) -> None:
+    """An ``<inertial>`` element: mass, centre of mass and full inertia tensor."""
+    i = inertia.inertia
     ET.SubElement(
         parent,
         "inertial",
-        pos=_fmt(body.inertia.com),
-        mass=f"{body.inertia.mass:.12g}",
+        pos=_fmt(inertia.com),
+        mass=f"{inertia.mass:.12g}",
         fullinertia=_fmt([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]),
     )
 
@@ -281,7 +283,7 @@ def build_mjcf(avatar: Avatar | None = None, rifle: Rifle | None = None) -> str:
                 range=_fmt(range_by_joint[j.name]),
                 actuatorfrcrange=_fmt(torque_by_joint[j.name]),
             )
-        _inertial(el, body)
+        _inertial(el, body.inertia)
         _shapes(el, body, plan, k)
 
     # Sites: eyes, head top, grasp points, shoulder pockets, seed points, contact areas.
@@ -347,15 +349,7 @@ def _add_rifle(
     el = ET.SubElement(
         elements[f"{side}_hand"], "body", name=RIFLE_BODY, pos=_fmt(pos), quat=_fmt(_quat(rot))
     )
-    inertia = rifle.inertia()
-    i = inertia.inertia
-    ET.SubElement(
-        el,
-        "inertial",
-        pos=_fmt(inertia.com),
-        mass=f"{inertia.mass:.12g}",
-        fullinertia=_fmt([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]),
-    )
+    _inertial(el, rifle.inertia())
     p, s = rifle.points(), rifle.spec
 
     def geom(name: str, kind: str, size: list[float], **attrs: str) -> None:
