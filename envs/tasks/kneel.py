@@ -14,14 +14,14 @@ KNEEL = TaskSpec(
     description="Kneel on the right knee from standing and aim (tables 4.1, 5.4; sec. 5.12.2).",
     duration_s=3.0,
     phases=(
-        ContactPhase(0.0, 0.15, (*LEFT_FOOT, "right_sole", "right_toe"), "(a) both feet"),
-        ContactPhase(0.15, 0.4, LEFT_FOOT, "(b) left foot, right foot steps back"),
-        ContactPhase(0.4, 0.7, (*LEFT_FOOT, "right_toe"), "(c) ball of the right foot down"),
+        ContactPhase(0.0, 0.3, (*LEFT_FOOT, "right_sole", "right_toe"), "(a) both feet"),
+        ContactPhase(0.3, 0.5, LEFT_FOOT, "(b) left foot, right foot steps back"),
+        ContactPhase(0.5, 0.7, (*LEFT_FOOT, "right_toe"), "(c) ball of the right foot down"),
         ContactPhase(0.7, 1.0, (*LEFT_FOOT, "right_toe", "right_knee"), "(d) right knee down"),
     ),
     aim=True,
     touches=(Touch("left_elbow", "left_knee_top", 0.03),),
     default_target=(10.0, 0.0, 0.95),
-    n_control=10,
+    n_control=14,
     n_nodes=21,
 )
