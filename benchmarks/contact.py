@@ -5,8 +5,10 @@ kneeling), an IGE wrench following a smooth trajectory sampled at 1 kHz. Prints 
 call, including Python) and the ratio against a plain scipy.optimize formulation of the same
 problem measured in the same run:
 
-* re-partitioning: OSQP, persistent and warm-started, against ``scipy.optimize.minimize``
-  (SLSQP) on the identical scaled QP, started from the previous step's solution;
+* re-partitioning: the default path (last active set, primal-dual active-set search, HiGHS
+  QP when that fails), HiGHS alone and warm-started OSQP alone, against
+  ``scipy.optimize.minimize`` (SLSQP) on the identical scaled QP, started from the previous
+  step's solution;
 * margins: the persistent HiGHS LP (cost and bounds changed between the ten LPs) against
   ``scipy.optimize.linprog(method="highs")`` on the identical LPs.
 """
@@ -49,9 +51,12 @@ def ige_trajectory(n: int) -> np.ndarray:
     )
 
 
-def bench_repartition(areas, com, wrenches, shortcut: bool = True) -> tuple[float, int]:
+def bench_repartition(
+    areas, com, wrenches, shortcut: bool = True, use_highs: bool = True
+) -> tuple[float, int]:
     module = importlib.import_module("predyn.envs.contact.repartition")
     module.ACTIVE_SET_SHORTCUT = shortcut
+    module.USE_HIGHS = use_highs
     clear_cache()
     repartition(wrenches[0], com, areas)
     times = []
@@ -62,6 +67,8 @@ def bench_repartition(areas, com, wrenches, shortcut: bool = True) -> tuple[floa
         times.append(time.perf_counter() - t0)
         iters.append(res.iterations)
         assert res.feasible
+    module.ACTIVE_SET_SHORTCUT = True
+    module.USE_HIGHS = True
     return float(np.median(times)) * 1e6, int(np.median(iters))
 
 
@@ -116,16 +123,21 @@ def main() -> None:
     areas = kneeling_areas()
     com = np.array([0.3, 0.0, 0.8])
     traj = ige_trajectory(3000)
-    osqp_us, osqp_iters = bench_repartition(areas, com, traj, shortcut=False)
+    osqp_us, osqp_iters = bench_repartition(areas, com, traj, shortcut=False, use_highs=False)
+    highs_us, highs_iters = bench_repartition(areas, com, traj, shortcut=False)
     ours_us, iters = bench_repartition(areas, com, traj)
     slsqp_us, slsqp_err = bench_repartition_slsqp(areas, com, traj[:200])
     print("re-partitioning, 4 areas, wrench_norm, 3000 steps of a smooth IGE trajectory")
     print(
-        f"  default (active-set reuse + warm OSQP): median {ours_us:8.1f} us/call "
-        f"(median {iters} ADMM iterations), goal <= {GOAL_REPARTITION_US:.0f} us"
+        f"  default (active-set search + HiGHS):    median {ours_us:8.1f} us/call "
+        f"(median {iters} solver iterations), goal <= {GOAL_REPARTITION_US:.0f} us"
     )
     print(
-        f"  warm-started OSQP only:                 median {osqp_us:8.1f} us/call "
+        f"  HiGHS QP only (+ KKT polish):           median {highs_us:8.1f} us/call "
+        f"(median {highs_iters} QP iterations)"
+    )
+    print(
+        f"  warm-started OSQP only (+ KKT polish):  median {osqp_us:8.1f} us/call "
         f"(median {osqp_iters} ADMM iterations)"
     )
     print(

@@ -11,9 +11,10 @@ task, because the contact work depends on the motion:
   rebuilt every step, most partitions are infeasible and go through the least-violation QP.
 
 "contact share" is the share of the step time spent in ``_contact_analysis``: inverse dynamics
-of the realised step, contact areas and Jacobians, the OSQP re-partition and the ten HiGHS
-margins. gymnasium's ``Humanoid-v5`` (random actions) is measured in the same run and the
-ratio printed. Goal: >= 1,000 steps/s with contact work under half the step time.
+of the realised step, contact areas and Jacobians, the re-partition QPs (active-set search,
+HiGHS when it fails) and the ten HiGHS margins. gymnasium's ``Humanoid-v5`` (random actions)
+is measured in the same run and the ratio printed. Goal: >= 1,000 steps/s with contact work
+under half the step time.
 """
 
 from __future__ import annotations

@@ -18,7 +18,8 @@ still primal feasible for the new right-hand side (it stays dual feasible: costs
 are unchanged) the optimum is read off its active-set solution map without calling HiGHS.
 ``backend="linprog"`` solves the same LPs with ``scipy.optimize.linprog`` (HiGHS, built from
 scratch each time): the plain reference. The HiGHS instances come from scipy's bundled
-bindings (``scipy.optimize._highspy``, a private module); without them the linprog path is
+bindings (``scipy.optimize._highspy``, a private module; see
+:mod:`predyn.envs.contact.highs`), else from ``highspy``; without either the linprog path is
 used.
 """
 
@@ -34,11 +35,7 @@ from scipy.optimize import linprog
 
 from predyn.envs.contact.area import ContactArea
 from predyn.envs.contact.constraints import area_rows, fill_balance, length_scale, scaled_rhs
-
-try:
-    from scipy.optimize._highspy import _core as _highs_core
-except ImportError:  # pragma: no cover - depends on the scipy build
-    _highs_core = None
+from predyn.envs.contact.highs import HIGHS, new_highs
 
 Backend = Literal["highs", "linprog"]
 
@@ -97,7 +94,7 @@ class _MarginLP:
     """
 
     def __init__(self, areas: Sequence[ContactArea]) -> None:
-        assert _highs_core is not None
+        assert HIGHS is not None
         centers = np.array([a.center for a in areas])
         self.n = len(areas)
         self.ref = centers.mean(axis=0)
@@ -115,16 +112,14 @@ class _MarginLP:
         self.last_arm = np.zeros(3)
         self.last_areas: tuple[ContactArea, ...] = ()
         self.m = self.dense.shape[0]
-        status = _highs_core.HighsModelStatus
+        status = HIGHS.HighsModelStatus
         self.optimal = status.kOptimal
         self.unbounded = (status.kUnbounded, status.kUnboundedOrInfeasible)
         self.lps: list[tuple[Any, int, float]] = []
         self.units = np.empty(10)
         for _, comp in MARGIN_COMPONENTS:
             for cost in (-1.0, 1.0):
-                highs = _highs_core._Highs()
-                highs.setOptionValue("output_flag", False)
-                highs.setOptionValue("presolve", "off")
+                highs = new_highs()
                 self.lps.append((highs, comp, cost))
                 self.units[len(self.lps) - 1] = 1.0 if comp < 3 else self.length
         self.inf = self.lps[0][0].getInfinity()
@@ -147,7 +142,7 @@ class _MarginLP:
 
     def _model(self, comp: int, cost: float) -> Any:
         cols, rows = np.nonzero(self.mask.T)
-        lp = _highs_core.HighsLp()
+        lp = HIGHS.HighsLp()
         lp.num_col_ = self.nx + 6
         lp.num_row_ = self.m
         col_cost = np.zeros(self.nx + 6)
@@ -161,7 +156,7 @@ class _MarginLP:
         lp.col_upper_ = upper
         lp.row_lower_ = np.zeros(self.m)
         lp.row_upper_ = np.concatenate([np.zeros(6), np.full(self.m - 6, self.inf)])
-        lp.a_matrix_.format_ = _highs_core.MatrixFormat.kColwise
+        lp.a_matrix_.format_ = HIGHS.MatrixFormat.kColwise
         lp.a_matrix_.start_ = np.concatenate(
             [[0], np.cumsum(np.bincount(cols, minlength=self.nx + 6))]
         ).astype(np.int32)
@@ -225,22 +220,27 @@ class _MarginLP:
         and independent, the vertex is ``z = M^-1 [rhs; 0]``.
         """
         basis = highs.getBasis()
-        basic = _highs_core.HighsBasisStatus.kBasic
+        basic = HIGHS.HighsBasisStatus.kBasic
         n = self.nx + 6
-        active_rows = [i for i in range(6, self.m) if basis.row_status[i] != basic]
-        fixed_cols = [j for j in range(n) if basis.col_status[j] != basic]
+        # The bindings copy the whole status vector on every attribute access: read it once.
+        row_status = basis.row_status
+        col_status = basis.col_status
+        active_rows = [i for i in range(6, self.m) if row_status[i] != basic]
+        fixed_cols = [j for j in range(n) if col_status[j] != basic]
         if 6 + len(active_rows) + len(fixed_cols) != n:
             return None
+        n_rows = 6 + len(active_rows)
         mat = np.zeros((n, n))
         mat[:6] = self.dense[:6]
-        mat[6 : 6 + len(active_rows)] = self.dense[active_rows]
-        for r, j in enumerate(fixed_cols):
-            mat[6 + len(active_rows) + r, j] = 1.0
+        mat[6:n_rows] = self.dense[active_rows]
+        mat[np.arange(n_rows, n), fixed_cols] = 1.0
         try:
             inverse = np.linalg.inv(mat)
         except np.linalg.LinAlgError:
             return None
-        if not np.all(np.isfinite(inverse)) or np.linalg.cond(mat) > 1e10:
+        # Infinity-norm condition number (no SVD): within a factor n of the 2-norm one.
+        cond = np.abs(mat).sum(axis=1).max() * np.abs(inverse).sum(axis=1).max()
+        if not np.isfinite(cond) or cond > MAP_CONDITION_LIMIT:
             return None
         return (np.ascontiguousarray(inverse[:, :6]),)
 
@@ -268,6 +268,8 @@ ACTIVE_SET_TOLERANCE = 1e-10
 """Scaled slack below which an inactive area row counts as violated (forces a re-solve)."""
 CACHE_SIZE = 64
 """Number of cached LP structures."""
+MAP_CONDITION_LIMIT = 1e10
+"""Largest condition number (infinity norm) of a basis matrix whose solution map is kept."""
 
 
 def stability_margins(
@@ -293,7 +295,7 @@ def stability_margins(
     ige = np.asarray(ige_wrench, dtype=float).reshape(6)
     about_v = np.asarray(about, dtype=float).reshape(3)
     force = max(float(np.linalg.norm(ige[:3])), 1e-3)
-    if backend == "linprog" or _highs_core is None:
+    if backend == "linprog" or HIGHS is None:
         return StabilityMargins(*_margins_linprog(ige, about_v, areas, force))
     if backend != "highs":
         raise ValueError(f'backend must be "highs" or "linprog", got {backend!r}')

@@ -14,13 +14,16 @@ the linear torsion bound (eq. 7.8.8) are inequalities; the objective is one of
   constraints allow (penalises ``(I - d d^T) F_i`` with ``d`` the unit direction from the area
   centre to the CoM, plus the wrench-norm moment term and a small regulariser).
 
-The QP is solved with OSQP. One persistent solver is cached per problem structure (the
-objective, the ordered shapes of the areas and ``nv``); later calls update only the vectors
-and the matrix values and warm-start from the previous solution. For ``"wrench_norm"`` on the
-same area objects (and ``"com_aligned"`` with an unchanged CoM), the last optimal active set
-is tried first: its KKT system gives the solution as a linear map of the IGE wrench, and when
-that point still satisfies the KKT conditions it is the exact optimum and OSQP is skipped
-(``status == "ACTIVE_SET"``).
+One persistent problem is cached per structure (the objective, the ordered shapes of the
+areas and ``nv``). The last optimal active set is tried first: its KKT system gives the
+solution as an affine map of the IGE wrench, and when that point satisfies the KKT
+conditions it is the exact optimum (``status == "ACTIVE_SET"``). Otherwise primal-dual
+active-set iterations from that set (Hintermueller, Ito and Kunisch 2002) usually find the new
+optimal set in a few KKT solves, certified the same way. Only when they fail is the QP solved
+by HiGHS (an active-set QP method, persistent per structure), whose active set is then
+polished to the exact KKT point (``status == "POLISHED"``); HiGHS also proves infeasibility.
+Warm-started OSQP, in rounds each followed by the same polish, is the fallback when HiGHS is
+not installed or stops at its iteration limit.
 
 When no feasible re-partition exists, a second QP that is always feasible is solved: the
 balance equality gets a slack ``s`` and ``|dF|^2 + |dM_about / L|^2`` of that slack is
@@ -43,7 +46,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from collections.abc import Sequence
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, cast
 
 import numpy as np
 import osqp
@@ -56,6 +59,7 @@ from predyn.envs.contact.constraints import (
     length_scale,
     variable_scale,
 )
+from predyn.envs.contact.highs import HIGHS, colwise, new_highs
 
 Objective = Literal["effort", "wrench_norm", "com_aligned"]
 OBJECTIVES: tuple[str, ...] = ("effort", "wrench_norm", "com_aligned")
@@ -74,6 +78,18 @@ FEASIBILITY_TOLERANCE = 1e-5
 ACTIVE_SET_SHORTCUT = True
 """Reuse the last optimal active set when it is still optimal (P and A unchanged: same area
 objects, not ``"effort"``); the answer is then the QP's exact KKT solution, no OSQP call."""
+USE_HIGHS = True
+"""Solve the main and least-violation QPs with HiGHS when the active-set shortcut fails
+(OSQP otherwise, and when no HiGHS bindings are installed)."""
+ACTIVE_SET_ITERATIONS = 16
+"""Largest number of KKT solves of the primal-dual active-set search before HiGHS is called."""
+HIGHS_QP_ITERATION_LIMIT = 1000
+"""HiGHS's QP solver can cycle on degenerate problems: after this many iterations it gives
+up and OSQP answers instead."""
+POLISH_ACTIVE_TOLERANCE = 1e-7
+"""Scaled slack under which an area row counts as active at HiGHS's solution."""
+OSQP_ROUND = 50
+"""ADMM iterations between two polishing attempts (active-set KKT solves) of the main QP."""
 CACHE_SIZE = 64
 """Number of problem structures whose OSQP solvers are kept (least recently used dropped)."""
 
@@ -111,9 +127,11 @@ class Repartition(NamedTuple):
     objective: str
     """The objective minimised."""
     status: str
-    """OSQP status of the QP whose solution is returned."""
+    """How the returned solution was found: ``"ACTIVE_SET"`` (certified KKT point of a
+    guessed active set), ``"POLISHED"`` (certified KKT point of a solver's active set), else
+    the HiGHS (``"HIGHS_..."``) or OSQP status of the QP whose solution is returned."""
     iterations: int
-    """ADMM iterations of that QP."""
+    """Solver iterations of that QP (HiGHS QP or OSQP ADMM; 0 for ``"ACTIVE_SET"``)."""
 
 
 class _Structure:
@@ -140,6 +158,7 @@ class _Structure:
         dense[6:] = rows
         mask[6:] = rows != 0.0
         self.a_dense = dense
+        self.a_mask = mask
         self.a_csc, self.a_flat = _csc_with_pattern(dense, mask)
         self.lower = np.zeros(m)
         self.upper = np.full(m, np.inf)
@@ -156,6 +175,11 @@ class _Structure:
         self.rotations_t = np.zeros((self.n, 3, 3))  # R_i^T, so that v @ R^T = R v
         self.solver: _Solver | None = None
         self.slack_solver: _Solver | None = None
+        self.qp: _HighsQP | None = None
+        self.slack_qp: _HighsQP | None = None
+        # A, P or q changed since the OSQP (HiGHS) problem was last loaded.
+        self.solver_stale = False
+        self.highs_stale = False
         self.active_set: _ActiveSetMap | None = None
         self.last_com = np.full(3, np.nan)
 
@@ -282,7 +306,7 @@ def repartition(
     tau_free: Sequence[float] | np.ndarray | None = None,
     jacobians: Sequence[np.ndarray] | np.ndarray | None = None,
 ) -> Repartition:
-    """Re-partition the IGE wrench among contact areas (sec. 9.3), warm-started OSQP.
+    """Re-partition the IGE wrench among contact areas (sec. 9.3), an exact convex QP.
 
     Finds contact wrenches ``w_i`` with ``sum_i w_i = -ige_wrench`` (moments about ``about``)
     that satisfy every area's NCM constraint (7.7.16), friction pyramid (7.8.1) and linear
@@ -352,43 +376,52 @@ def repartition(
     ]
     struct.lower[:6] = rhs
     struct.upper[:6] = rhs
-    solver = struct.solver
-    reuse = ACTIVE_SET_SHORTCUT and solver is not None and not a_changed and not p_changed
-    shortcut = struct.active_set if reuse else None
-    x = shortcut.solve(struct.lower[:6]) if shortcut is not None else None
+    rhs_v = struct.lower[:6]
+    x = None
+    last = struct.active_set
+    if ACTIVE_SET_SHORTCUT and last is not None:
+        shortcut: _ActiveSetMap | None = last
+        if a_changed or p_changed:
+            # Same active set, new matrices (areas moved, or the effort Hessian changed).
+            shortcut = _ActiveSetMap.build(struct, last.active)
+            struct.active_set = shortcut
+        x = shortcut.solve(rhs_v) if shortcut is not None else None
     used_shortcut = x is not None
+    if x is None and ACTIVE_SET_SHORTCUT and struct.active_set is not None:
+        # The last active set is no longer optimal: a few primal-dual active-set updates
+        # usually reach the new one (certified by the KKT conditions, else HiGHS decides).
+        found, x = _active_set_search(
+            struct.p_dense, struct.q, struct.a_dense, struct.active_set, rhs_v
+        )
+        if found is not None:
+            struct.active_set = found
+            used_shortcut = True
+    exact = used_shortcut
+    solver = struct.solver
+    status_name = ""
     if x is not None:
         status_val, iterations = 1, 0
+        struct.solver_stale = struct.solver_stale or a_changed or p_changed
+        struct.highs_stale = struct.highs_stale or a_changed or p_changed
     else:
-        if solver is None:
-            solver = _Solver(
-                struct.p_dense,
-                struct.p_csc,
-                struct.p_flat,
-                struct.q,
-                struct.a_dense,
-                struct.a_csc,
-                struct.a_flat,
-                struct.lower,
-                struct.upper,
-            )
-            struct.solver = solver
-        else:
-            solver.update(
-                struct.lower,
-                struct.upper,
-                struct.a_dense if a_changed else None,
-                struct.p_dense if p_changed else None,
-                struct.q if p_changed else None,
-            )
-        status_val, x, iterations = solver.solve()
-        struct.active_set = None
-        if ACTIVE_SET_SHORTCUT and objective != "effort" and status_val == 1:
-            struct.active_set = _ActiveSetMap.build(struct, solver.last_y)
+        status_val = 0
+        if HIGHS is not None and USE_HIGHS:
+            status_val, x, iterations, status_name = _solve_highs(struct, a_changed or p_changed)
+            exact = status_name == "POLISHED"
+        if status_val == 0:  # no HiGHS, or HiGHS stopped without an answer
+            status_val, x, iterations, exact = _solve_osqp(struct, a_changed or p_changed)
+            status_name = ""
+            solver = struct.solver
+    assert x is not None
     scaled_res = struct.balance @ x - struct.lower[:6]  # (6,) scaled, moments about ref
     violation = force_scale * float(np.sqrt(scaled_res @ scaled_res))
     feasible = status_val in _SOLVED and violation <= FEASIBILITY_TOLERANCE * force_scale
-    status = "ACTIVE_SET" if used_shortcut and feasible else _status_name(status_val)
+    if used_shortcut and feasible:
+        status = "ACTIVE_SET"
+    elif exact and feasible:
+        status = "POLISHED"
+    else:
+        status = status_name or _status_name(status_val)
     if not feasible:
         offset = np.array([rx - ax, ry - ay, rz - az]) / struct.length
         x_full, status, iterations = _least_violation(struct, offset)
@@ -420,6 +453,7 @@ def repartition(
 
 
 _SOLVED = (1, 2)
+_MAX_ITER = osqp.SolverStatus.OSQP_MAX_ITER_REACHED.value
 _STATUS_NAMES = {member.value: member.name for member in osqp.SolverStatus}
 
 
@@ -432,6 +466,116 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
+
+
+def _solve_osqp(struct: _Structure, changed: bool) -> tuple[int, np.ndarray, int, bool]:
+    """Solve the main QP with warm-started OSQP and polishing (:func:`_solve_polished`).
+
+    Returns the OSQP status value, the scaled solution, the iterations and whether the
+    solution is the certified exact optimum.
+    """
+    rhs = struct.lower[:6]
+    stale = struct.solver_stale or changed
+    solver = struct.solver
+    if solver is None:
+        solver = _Solver(
+            struct.p_dense,
+            struct.p_csc,
+            struct.p_flat,
+            struct.q,
+            struct.a_dense,
+            struct.a_csc,
+            struct.a_flat,
+            struct.lower,
+            struct.upper,
+            dict(OSQP_SETTINGS, max_iter=OSQP_ROUND),
+        )
+        struct.solver = solver
+    else:
+        solver.update(
+            struct.lower,
+            struct.upper,
+            struct.a_dense if stale else None,
+            struct.p_dense if stale else None,
+            struct.q if stale else None,
+        )
+    struct.solver_stale = False
+    struct.highs_stale = struct.highs_stale or changed
+    status_val, x, iterations, polished = _solve_polished(struct, solver, rhs)
+    struct.active_set = polished
+    if polished is not None:
+        exact_x = polished.solve(rhs)
+        assert exact_x is not None
+        return 1, exact_x, iterations, True
+    if status_val == 1:
+        struct.active_set = _ActiveSetMap.from_dual(struct, solver.last_y)
+    return status_val, x, iterations, False
+
+
+def _solve_highs(struct: _Structure, changed: bool) -> tuple[int, np.ndarray, int, str]:
+    """Solve the main QP with HiGHS, then polish its active set to the exact KKT point.
+
+    Returns an OSQP-style status value (1 optimal, 3 infeasible, 0 otherwise), the scaled
+    solution (zeros when there is none), HiGHS's QP iterations and the status name
+    (``"POLISHED"`` when the KKT point of HiGHS's active set is certified optimal, which
+    also becomes the structure's active-set shortcut).
+    """
+    qp = struct.qp
+    rhs = struct.lower[:6]
+    if qp is None:
+        qp = _HighsQP(
+            struct.p_dense,
+            struct.p_mask,
+            struct.q,
+            struct.a_dense,
+            struct.a_mask,
+            struct.lower,
+            struct.upper,
+        )
+        struct.qp = qp
+    elif changed or struct.highs_stale:
+        qp.load(struct.p_dense, struct.q, struct.a_dense, struct.lower, struct.upper)
+    else:
+        qp.set_rhs(rhs)
+    struct.highs_stale = False
+    struct.solver_stale = struct.solver_stale or changed
+    name, x, iterations = qp.solve()
+    if x is None:
+        return (3 if name == "HIGHS_INFEASIBLE" else 0), np.zeros(struct.nx), iterations, name
+    candidate, exact = qp.polish(struct.p_dense, struct.q, struct.a_dense, x, rhs)
+    struct.active_set = candidate  # may be optimal at the next right-hand side if not now
+    if exact is not None:
+        return 1, exact, iterations, "POLISHED"
+    return 1, x, iterations, name
+
+
+def _solve_polished(
+    struct: _Structure, solver: _Solver, rhs: np.ndarray
+) -> tuple[int, np.ndarray, int, _ActiveSetMap | None]:
+    """Warm-started OSQP in rounds of ``OSQP_ROUND`` iterations, each followed by a polish.
+
+    After every round the active set read off OSQP's iterate (negative duals, then rows at
+    zero) is tried: when its KKT point satisfies the KKT conditions it is the QP's exact
+    optimum and the loop stops (returned as the map). Otherwise OSQP goes on from where it
+    stopped, up to ``OSQP_SETTINGS["max_iter"]`` iterations in all, and its own answer is
+    returned. Returns the OSQP status value, its iterate, the iterations and the map.
+    """
+    cap = int(cast(int, OSQP_SETTINGS["max_iter"]))
+    total = 0
+    while True:
+        status_val, x, iterations = solver.solve()
+        total += iterations
+        if status_val in _SOLVED or status_val == _MAX_ITER:
+            candidates = [_ActiveSetMap.from_dual(struct, solver.last_y)]
+            slack = struct.a_dense[6:] @ x  # (k,) area rows at OSQP's iterate
+            at_zero = np.flatnonzero(slack < 1e-6 * (1.0 + float(np.max(np.abs(x)))))
+            if candidates[0] is None or not np.array_equal(candidates[0].active, at_zero):
+                candidates.append(_ActiveSetMap.build(struct, at_zero))
+            for candidate in candidates:
+                if candidate is not None and candidate.solve(rhs) is not None:
+                    return status_val, x, total, candidate
+        if status_val != _MAX_ITER or total >= cap:
+            return status_val, x, total, None
 
 
 class _Solver:
@@ -512,60 +656,266 @@ class _Solver:
         self.public.warm_start(x=x)
 
 
-class _ActiveSetMap:
-    """Exact solution map of the QP for a fixed active set (objectives with q = 0).
+class _HighsQP:
+    """A persistent HiGHS QP (primal active-set method) for one structure.
 
-    From an OSQP solution, the area rows with a negative dual are taken as active. With the
-    balance rows they give the equality-constrained QP ``min 1/2 x^T P x`` s.t.
-    ``A_act x = [rhs; 0]``, whose KKT solution is linear in the balance ``rhs``:
-    ``x = X rhs``, multipliers ``nu = N rhs``. For a new ``rhs`` the result is the QP's exact
-    optimum when it still satisfies the KKT conditions (inactive rows ``>= 0``, active
-    multipliers of the right sign); otherwise the caller falls back to OSQP.
+    HiGHS returns the exact optimum (up to its 1e-7 feasibility tolerance) or a proof of
+    infeasibility after a few hundred microseconds on these problems, where ADMM (OSQP) needs
+    thousands of iterations near the edge of the feasible set and to detect infeasibility.
+    Only the balance right-hand side is changed between calls when nothing else has; any
+    other change reloads the model (cheap next to a solve).
+    """
+
+    def __init__(
+        self,
+        p_dense: np.ndarray,
+        p_mask: np.ndarray,
+        q: np.ndarray,
+        a_dense: np.ndarray,
+        a_mask: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+    ) -> None:
+        assert HIGHS is not None
+        self.highs = new_highs()
+        self.highs.setOptionValue("qp_iteration_limit", HIGHS_QP_ITERATION_LIMIT)
+        self.inf = float(self.highs.getInfinity())
+        self.a_mask = a_mask
+        self.p_lower_mask = p_mask.T  # lower triangle of P, HiGHS's triangular format
+        nx = a_dense.shape[1]
+        self.nx = nx
+        self.optimal = HIGHS.HighsModelStatus.kOptimal
+        self.infeasible = HIGHS.HighsModelStatus.kInfeasible
+        self.load(p_dense, q, a_dense, lower, upper)
+
+    def load(
+        self,
+        p_dense: np.ndarray,
+        q: np.ndarray,
+        a_dense: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+    ) -> None:
+        """Pass the whole model (matrices, cost, bounds)."""
+        lp = HIGHS.HighsLp()
+        lp.num_col_ = self.nx
+        lp.num_row_ = len(lower)
+        lp.col_cost_ = np.array(q, dtype=float)
+        lp.col_lower_ = np.full(self.nx, -self.inf)
+        lp.col_upper_ = np.full(self.nx, self.inf)
+        lp.row_lower_ = np.array(lower, dtype=float)
+        lp.row_upper_ = np.minimum(upper, self.inf)
+        lp.a_matrix_.format_ = HIGHS.MatrixFormat.kColwise
+        start, index, value = colwise(a_dense, self.a_mask)
+        lp.a_matrix_.start_ = start
+        lp.a_matrix_.index_ = index
+        lp.a_matrix_.value_ = value
+        self.highs.passModel(lp)
+        hessian = HIGHS.HighsHessian()
+        hessian.dim_ = self.nx
+        hessian.format_ = HIGHS.HessianFormat.kTriangular
+        start, index, value = colwise(p_dense, self.p_lower_mask)
+        hessian.start_ = start
+        hessian.index_ = index
+        hessian.value_ = value
+        self.highs.passHessian(hessian)
+
+    def set_rhs(self, rhs: np.ndarray) -> None:
+        """Change only the balance right-hand side (6,)."""
+        for j, value in enumerate(rhs.tolist()):
+            self.highs.changeRowBounds(j, value, value)
+
+    def polish(
+        self, p: np.ndarray, q: np.ndarray, a: np.ndarray, x: np.ndarray, rhs: np.ndarray
+    ) -> tuple[_ActiveSetMap | None, np.ndarray | None]:
+        """The KKT point of HiGHS's active set, if it is certified optimal.
+
+        Starts the active-set search from the rows with a nonzero dual, then from the rows
+        at zero slack. Returns the certified map and the exact solution, or the first
+        candidate map (a guess for the next call) and None.
+        """
+        slack = a[6:] @ x  # (k,) area rows at HiGHS's solution
+        duals = np.array(self.highs.getSolution().row_dual[6:])
+        strong = np.flatnonzero(np.abs(duals) > 1e-9 * (1.0 + float(np.max(np.abs(duals)))))
+        weak = np.flatnonzero(slack < POLISH_ACTIVE_TOLERANCE)
+        first = _ActiveSetMap.for_problem(p, q, a, strong)
+        if first is not None:
+            found, exact = _active_set_search(p, q, a, first, rhs)
+            if found is not None:
+                return found, exact
+        if not np.array_equal(strong, weak):
+            second = _ActiveSetMap.for_problem(p, q, a, weak)
+            if second is not None:
+                found, exact = _active_set_search(p, q, a, second, rhs)
+                if found is not None:
+                    return found, exact
+        return first, None
+
+    def solve(self) -> tuple[str, np.ndarray | None, int]:
+        """Run HiGHS: ``("HIGHS_OPTIMAL", x, iterations)``, or a status name and None."""
+        self.highs.run()
+        status = self.highs.getModelStatus()
+        iterations = int(self.highs.getInfo().qp_iteration_count)
+        if status == self.optimal:
+            return "HIGHS_OPTIMAL", np.array(self.highs.getSolution().col_value), iterations
+        if status == self.infeasible:
+            return "HIGHS_INFEASIBLE", None, iterations
+        return f"HIGHS_{self.highs.modelStatusToString(status).upper()}", None, iterations
+
+
+class _ActiveSetMap:
+    """Exact solution map of the QP for a fixed active set.
+
+    The active area rows and the balance rows give the equality-constrained QP
+    ``min 1/2 x^T P x + q^T x`` s.t. ``A_act x = [rhs; 0]``, whose KKT solution is affine in
+    the balance ``rhs``: ``x = X rhs + x_0``, multipliers ``nu = N rhs + nu_0`` (with
+    ``P x + q + A_act^T nu = 0``, so an active inequality needs ``nu <= 0``). For a given
+    ``rhs`` the result is the QP's exact optimum when it satisfies the KKT conditions
+    (inactive rows ``>= 0``, active multipliers ``<= 0``); otherwise the caller falls back to
+    OSQP.
     """
 
     TOLERANCE = 1e-9
-    """Scaled tolerance of the primal and dual checks."""
+    """Scaled tolerance of the primal checks, and of the dual ones relative to ``max |nu|``."""
 
-    def __init__(self, solution: np.ndarray, multipliers: np.ndarray, inactive: np.ndarray):
-        self.solution = solution  # (nx, 6)
-        self.multipliers = multipliers  # (n_active, 6)
+    def __init__(
+        self,
+        active: np.ndarray,
+        solution: np.ndarray,
+        multipliers: np.ndarray,
+        inactive: np.ndarray,
+    ) -> None:
+        self.active = active  # (n_active,) indices of the active area rows
+        self.solution = solution  # (nx, 7): X and x_0
+        self.multipliers = multipliers  # (6 + n_active, 7): N and nu_0 (balance rows first)
         self.inactive = inactive  # (n_inactive, nx)
 
     @classmethod
-    def build(cls, struct: _Structure, y: np.ndarray) -> _ActiveSetMap | None:
-        """Map for the active set of an OSQP dual solution ``y`` (m,), or None if singular."""
+    def from_dual(cls, struct: _Structure, y: np.ndarray) -> _ActiveSetMap | None:
+        """Map for the active set of an OSQP dual solution ``y`` (m,) (rows with ``y < 0``)."""
         area_y = y[6:]
-        active = np.nonzero(area_y < -1e-6 * (1.0 + float(np.max(np.abs(y)))))[0]
+        active = np.flatnonzero(area_y < -1e-6 * (1.0 + float(np.max(np.abs(y)))))
+        return cls.build(struct, active)
+
+    @classmethod
+    def build(cls, struct: _Structure, active: np.ndarray) -> _ActiveSetMap | None:
+        """Map for the active area rows ``active`` (indices), or None if the KKT is singular."""
+        return cls.for_problem(struct.p_dense, struct.q, struct.a_dense, active)
+
+    @classmethod
+    def for_problem(
+        cls, p: np.ndarray, q: np.ndarray, a: np.ndarray, active: np.ndarray
+    ) -> _ActiveSetMap | None:
+        """Map for ``min 1/2 x^T P x + q^T x``, ``a[:6] x = rhs``, ``a[6:] x >= 0``.
+
+        ``p`` (nx, nx), ``q`` (nx,), ``a`` (6 + k, nx); ``active`` indexes ``a[6:]``. The
+        KKT residual is checked, so an inaccurate solve returns None, never a wrong map.
+        """
         rows = np.concatenate([np.arange(6), 6 + active])
-        a_act = struct.a_dense[rows]  # (k, nx)
-        nx, k = struct.nx, len(rows)
+        a_act = a[rows]  # (r, nx)
+        nx, k = a.shape[1], len(rows)
+        if k > nx:
+            return None
         kkt = np.zeros((nx + k, nx + k))
-        kkt[:nx, :nx] = struct.p_dense
+        kkt[:nx, :nx] = p
         kkt[:nx, nx:] = a_act.T
         kkt[nx:, :nx] = a_act
-        rhs = np.zeros((nx + k, 6))
-        rhs[nx : nx + 6] = np.eye(6)
+        rhs = np.zeros((nx + k, 7))
+        rhs[nx : nx + 6, :6] = np.eye(6)
+        rhs[:nx, 6] = -q
         try:
             sol = np.linalg.solve(kkt, rhs)
         except np.linalg.LinAlgError:
             return None
-        if not np.all(np.isfinite(sol)) or np.max(np.abs(kkt @ sol - rhs)) > 1e-9:
+        scale = 1.0 + float(np.max(np.abs(rhs)))
+        if not np.all(np.isfinite(sol)) or np.max(np.abs(kkt @ sol - rhs)) > 1e-9 * scale:
             return None
-        inactive = np.setdiff1d(np.arange(struct.area_rows), active)
+        inactive = np.ones(len(a) - 6, dtype=bool)
+        inactive[active] = False
         return cls(
+            active,
             np.ascontiguousarray(sol[:nx]),
-            np.ascontiguousarray(sol[nx + 6 :]),
-            np.ascontiguousarray(struct.a_dense[6 + inactive]),
+            np.ascontiguousarray(sol[nx:]),
+            np.ascontiguousarray(a[6:][inactive]),
         )
 
+    def evaluate(self, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """KKT point ``x`` (nx,) and multipliers ``nu`` (6 + n_active,) for ``rhs`` (6,)."""
+        x = self.solution[:, :6] @ rhs + self.solution[:, 6]
+        nu = self.multipliers[:, :6] @ rhs + self.multipliers[:, 6]
+        return x, nu
+
     def solve(self, rhs: np.ndarray) -> np.ndarray | None:
-        """The exact QP solution for ``rhs`` (6,) if this active set is still optimal."""
-        x = self.solution @ rhs
-        if len(self.multipliers) and np.max(self.multipliers @ rhs) > self.TOLERANCE:
-            return None
+        """The exact QP solution for ``rhs`` (6,) if this active set is optimal there."""
+        x = self.solution[:, :6] @ rhs + self.solution[:, 6]
         if len(self.inactive) and np.min(self.inactive @ x) < -self.TOLERANCE:
             return None
+        if len(self.active):
+            nu = self.multipliers[:, :6] @ rhs + self.multipliers[:, 6]
+            if np.max(nu[6:]) > self.TOLERANCE * (1.0 + float(np.max(np.abs(nu)))):
+                return None
         return x
+
+
+def _active_set_search(
+    p: np.ndarray, q: np.ndarray, a: np.ndarray, start: _ActiveSetMap, rhs: np.ndarray
+) -> tuple[_ActiveSetMap | None, np.ndarray | None]:
+    """Primal-dual active-set iterations (Hintermueller, Ito and Kunisch 2002) from ``start``.
+
+    Each iteration solves the KKT system of the current active set, then drops the rows whose
+    multiplier has the wrong sign and adds the inactive rows that are violated; once that
+    full update repeats an active set or makes the active rows dependent, only one row changes
+    per iteration (the most negative multiplier dropped, else the most violated row added),
+    as in a primal active-set method. Stops with the
+    map and the exact optimum when the KKT conditions hold (the same test as
+    :meth:`_ActiveSetMap.solve`), or with ``(None, None)`` after
+    ``ACTIVE_SET_ITERATIONS`` solves, a singular KKT system or a repeated active set.
+    """
+    tol = _ActiveSetMap.TOLERANCE
+    k = len(a) - 6
+    current: _ActiveSetMap | None = start
+    seen = {start.active.tobytes()}
+    single = False
+    for _ in range(ACTIVE_SET_ITERATIONS):
+        if current is None:
+            return None, None
+        x, nu = current.evaluate(rhs)
+        rows = a[6:] @ x  # (k,) area rows at the KKT point
+        lam = np.zeros(k)
+        lam[current.active] = -nu[6:]  # >= 0 at the optimum
+        dual_tol = tol * (1.0 + float(np.max(np.abs(nu))))
+        keep = lam > -dual_tol
+        active_mask = np.zeros(k, dtype=bool)
+        active_mask[current.active] = True
+        violated = ~active_mask & (rows < -tol)
+        wrong = active_mask & ~keep
+        if not violated.any() and not wrong.any():
+            return current, x
+        kept = active_mask & keep
+        if not single:
+            new_active = np.flatnonzero(kept | violated)
+            key = new_active.tobytes()
+            if key in seen:
+                single = True  # the full update cycles: change one row at a time from here
+            else:
+                seen.add(key)
+                current = _ActiveSetMap.for_problem(p, q, a, new_active)
+                if current is not None:
+                    continue
+                single = True  # adding every violated row made the active rows dependent
+        # One change: drop the most negative multiplier, else add the most violated row.
+        one = active_mask.copy()
+        if wrong.any():
+            one[np.argmin(np.where(wrong, lam, np.inf))] = False
+        else:
+            one[np.argmin(np.where(violated, rows, np.inf))] = True
+        new_active = np.flatnonzero(one)
+        key = new_active.tobytes()
+        if key in seen:
+            return None, None
+        seen.add(key)
+        current = _ActiveSetMap.for_problem(p, q, a, new_active)
+    return None, None
 
 
 def _least_violation(struct: _Structure, offset: np.ndarray) -> tuple[np.ndarray, str, int]:
@@ -586,14 +936,28 @@ def _least_violation(struct: _Structure, offset: np.ndarray) -> tuple[np.ndarray
     p_dense = np.zeros((nx + 6, nx + 6))
     p_dense[:nx, :nx] = np.diag(SLACK_WRENCH_WEIGHT * struct.weights)
     p_dense[nx:, nx:] = transform.T @ transform
+    mask = np.zeros((struct.m, nx + 6), dtype=bool)
+    mask[:6, :nx] = True
+    mask[6:, :nx] = struct.a_mask[6:]
+    mask[:6, nx:] = np.eye(6, dtype=bool)
+    p_mask = np.eye(nx + 6, dtype=bool)
+    p_mask[nx:, nx:] = True
+    if HIGHS is not None and USE_HIGHS:
+        q = np.zeros(nx + 6)
+        if struct.slack_qp is None:
+            struct.slack_qp = _HighsQP(
+                p_dense, np.triu(p_mask), q, a_full, mask, struct.lower, struct.upper
+            )
+        else:
+            struct.slack_qp.load(p_dense, q, a_full, struct.lower, struct.upper)
+        name, x_h, iterations = struct.slack_qp.solve()
+        if x_h is not None:
+            _, exact = struct.slack_qp.polish(p_dense, q, a_full, x_h, struct.lower[:6])
+            if exact is not None:
+                return exact, "POLISHED", iterations
+            return x_h, name, iterations
     if struct.slack_solver is None:
-        mask = np.zeros((struct.m, nx + 6), dtype=bool)
-        mask[:6, :nx] = True
-        mask[6:, :nx] = struct.a_dense[6:] != 0.0
-        mask[:6, nx:] = np.eye(6, dtype=bool)
         a_csc, a_flat = _csc_with_pattern(a_full, mask)
-        p_mask = np.eye(nx + 6, dtype=bool)
-        p_mask[nx:, nx:] = True
         p_csc, p_flat = _csc_with_pattern(np.triu(p_dense), np.triu(p_mask))
         settings = dict(OSQP_SETTINGS)
         settings.update(polishing=True, eps_abs=1e-9, eps_rel=1e-9, max_iter=200000)
