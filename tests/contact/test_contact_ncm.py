@@ -87,15 +87,22 @@ def _half_chord(area, v, t):
     return min(_ray_exit(area, v, u), _ray_exit(area, v, -u))
 
 
-def _brute_radius(area, v, n_dir=2000):
-    """Grid search over directions, then a fine grid around the five best directions."""
+def _brute_radius(area, v, n_dir=2000, rounds=6):
+    """Grid search over directions, then repeated zooms around the five best directions.
+
+    The half chord is a minimum of two ray exits, so its maximum can sit on a sharp kink; each
+    zoom narrows the window a hundredfold until the grid resolves it.
+    """
     grid = np.linspace(0, np.pi, n_dir, endpoint=False)
     values = np.array([_half_chord(area, v, t) for t in grid])
     best = float(values.max())
-    step = np.pi / n_dir
     for t0 in grid[np.argsort(values)[-5:]]:
-        for t in np.linspace(t0 - step, t0 + step, 801):
-            best = max(best, _half_chord(area, v, t))
+        centre, half_width = t0, np.pi / n_dir
+        for _ in range(rounds):
+            ts = np.linspace(centre - half_width, centre + half_width, 201)
+            vals = np.array([_half_chord(area, v, t) for t in ts])
+            centre, half_width = ts[int(np.argmax(vals))], half_width / 100.0
+            best = max(best, float(vals.max()))
     return best
 
 
