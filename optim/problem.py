@@ -68,6 +68,9 @@ GROUND_SITES = (
     "head_top",
 )
 """Sites kept at or above the ground at every node."""
+CONTACT_SLIP_TOLERANCE = 1e-3
+"""How far a contact area on the ground may slide while it stays down, m (and its heading, rad):
+exact no-slip equalities at every node over-constrain the B-spline profiles of the legs."""
 ROUNDED_CONTACT_CONE_DEG = 35.0
 """How far from vertical the normal of a rounded contact area (knee, elbow) may tilt."""
 FLAT_AREA_SUFFIXES = ("_sole", "_toe", "_heel", "_middle")
@@ -313,6 +316,9 @@ class PredictiveProblem:
         - a rounded area (knee, elbow, hip, palm, rifle butt) touches with its centre (height
           zero), its normal within ``ROUNDED_CONTACT_CONE_DEG`` of vertical, and then does not
           slide.
+
+        "Stays put" allows ``CONTACT_SLIP_TOLERANCE`` (1 mm, 1 mrad) of sliding; heights and
+        normals are exact.
         """
         out = []
         cos_cone = float(np.cos(np.deg2rad(ROUNDED_CONTACT_CONE_DEG)))
@@ -332,15 +338,19 @@ class PredictiveProblem:
                     pk, rk = self.poses[k][f"{area.name}_area"]
                     label = f"{area.name} on the ground, node {k}"
                     rests_on_sole = sole in index and self.active[k, index[sole]]
+                    slip = 0  # rows after the touch-down rows that may slip by the tolerance
                     if rests_on_sole:
                         g = pk[2]
                     elif flat:
                         g = ca.vertcat(pk[2], rk[0, 2], rk[1, 2])
                         if k > first:
                             spin = rk[0, 0] * r0[1, 0] - rk[1, 0] * r0[0, 0]
-                            g = ca.vertcat(g, pk[:2] - p0[:2], spin)
+                            g, slip = ca.vertcat(g, pk[:2] - p0[:2], spin), 3
                     else:
-                        g = pk[2] if k == first else ca.vertcat(pk[2], pk[:2] - p0[:2])
+                        if k == first:
+                            g = pk[2]
+                        else:
+                            g, slip = ca.vertcat(pk[2], pk[:2] - p0[:2]), 2
                         out.append(
                             Constraint(
                                 f"{area.name} normal near vertical, node {k}",
@@ -350,7 +360,9 @@ class PredictiveProblem:
                             )
                         )
                     n = g.shape[0]
-                    out.append(Constraint(label, g, np.zeros(n), np.zeros(n)))
+                    tol = np.zeros(n)
+                    tol[n - slip:] = CONTACT_SLIP_TOLERANCE
+                    out.append(Constraint(label, g, -tol, tol))
                     k += 1
         return out
 
