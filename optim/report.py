@@ -39,6 +39,12 @@ PLOTTED_JOINTS = (
     "left_knee_flexion",
     "left_ankle_dorsiflexion",
 )
+SUMMARY_KEYS = (
+    "task", "npoa_angle_deg", "aim_error_deg", "effort", "discomfort", "peak_torque",
+    "min_ncm_margin", "max_friction_ratio", "ncm_violation_max", "solver_status", "iterations",
+    "solve_seconds",
+)
+"""The report figures ``predyn solve`` prints on screen."""
 FORCE_ARROW_M_PER_N = 1e-3
 """Length of a contact-force arrow in the recording per newton, m."""
 

@@ -170,6 +170,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     from predyn.envs.tasks import InvalidTask
     from predyn.optim.predict import UnreachableTarget, predict
     from predyn.optim.problem import SolverConfig
+    from predyn.optim.report import SUMMARY_KEYS
 
     avatar, rifle = _avatar_and_rifle(args)
     config = SolverConfig(
@@ -193,28 +194,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         print(f"predyn solve: error: {err}", file=sys.stderr)
         return 2
     report = result.report
-    print(
-        json.dumps(
-            {
-                k: report[k]
-                for k in (
-                    "task",
-                    "npoa_angle_deg",
-                    "aim_error_deg",
-                    "effort",
-                    "discomfort",
-                    "peak_torque",
-                    "min_ncm_margin",
-                    "max_friction_ratio",
-                    "ncm_violation_max",
-                    "solver_status",
-                    "iterations",
-                    "solve_seconds",
-                )
-            },
-            indent=2,
-        )
-    )
+    print(json.dumps({k: report[k] for k in SUMMARY_KEYS}, indent=2))
     for label, path in result.paths.items():
         print(f"  {label:<14} {path}")
     if not result.solution.success:
