@@ -129,3 +129,26 @@ def test_cli_unreachable_target_exits_with_a_message(tmp_path):
     )
     assert result.returncode == 2
     assert "error" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_posture_follows_the_target(human, aim):
+    """Seed figs. 5.15-5.16: a target on the left turns the body; a high one lifts the rifle."""
+    yaw = aim.solution.q[-1, 3]
+    left = predict("aim", human, np.array([8.0, 5.0, 1.45]), SolverConfig(**COARSE), warm=aim)
+    assert left.solution.success
+    assert left.solution.q[-1, 3] > yaw + np.radians(15)  # heading turned toward +y
+    high = predict("aim", human, np.array([10.0, 0.0, 5.0]), SolverConfig(**COARSE), warm=aim)
+    assert high.solution.success
+
+    def bore_pitch(prediction):
+        import mujoco
+
+        model = human.mj_model
+        data = mujoco.MjData(model)
+        data.qpos[:] = prediction.solution.qpos[-1]
+        mujoco.mj_kinematics(model, data)
+        bore = data.site("rifle_front_sight").xpos - data.site("rifle_rear_sight").xpos
+        return np.degrees(np.arcsin(bore[2] / np.linalg.norm(bore)))
+
+    assert bore_pitch(high) > bore_pitch(aim) + 15
