@@ -356,6 +356,17 @@ def euler_rate_matrix(euler: NDArray[np.float64]) -> NDArray[np.float64]:
     )
 
 
+def euler_rate_matrix_dot(
+    euler: NDArray[np.float64], euler_rate: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Time derivative of :func:`euler_rate_matrix` along ``d(yaw, pitch, roll)/dt``."""
+    _, pitch, roll = euler
+    sp, cp, sr, cr = np.sin(pitch), np.cos(pitch), np.sin(roll), np.cos(roll)
+    d_pitch = np.array([[-cp, 0.0, 0.0], [-sp * sr, 0.0, 0.0], [-sp * cr, 0.0, 0.0]])
+    d_roll = np.array([[0.0, 0.0, 0.0], [cp * cr, -sr, 0.0], [-cp * sr, -cr, 0.0]])
+    return d_pitch * euler_rate[1] + d_roll * euler_rate[2]
+
+
 def quat_from_euler(euler: NDArray[np.float64]) -> NDArray[np.float64]:
     """Unit quaternion ``(w, x, y, z)`` of Z-Y-X Euler angles."""
     yaw, pitch, roll = euler

@@ -18,7 +18,7 @@ from predyn.envs.contact import (
 )
 from predyn.envs.contact import zmp as zmp_point
 from predyn.envs.reference import MARGIN_NAMES, Reference, describe
-from predyn.optim.dynamics import euler_rate_matrix
+from predyn.optim.dynamics import euler_rate_matrix, euler_rate_matrix_dot
 from predyn.optim.problem import PredictiveProblem
 from predyn.optim.solve import Solution
 
@@ -109,10 +109,7 @@ def mujoco_velocities(
     """MuJoCo ``qvel`` and ``qacc`` from solver coordinates (Euler base) and their rates."""
     qvel, qacc = qd.copy(), qdd.copy()
     e = euler_rate_matrix(q[3:6])
-    h = 1e-6
-    e_dot = (euler_rate_matrix(q[3:6] + h * qd[3:6]) - euler_rate_matrix(q[3:6] - h * qd[3:6])) / (
-        2 * h
-    )
+    e_dot = euler_rate_matrix_dot(q[3:6], qd[3:6])
     qvel[3:6] = e @ qd[3:6]
     qacc[3:6] = e @ qdd[3:6] + e_dot @ qd[3:6]
     return qvel, qacc

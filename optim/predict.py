@@ -118,14 +118,26 @@ def predict(
     return Prediction(problem, solution, figures, report, paths)
 
 
-def _final_posture(human: HumanModel, task: TaskSpec, target: NDArray[np.float64],
-                   config: SolverConfig, guess: NDArray[np.float64],
-                   progress: Callable[[str], object]) -> NDArray[np.float64]:
+def _final_posture(
+    human: HumanModel,
+    task: TaskSpec,
+    target: NDArray[np.float64],
+    config: SolverConfig,
+    guess: NDArray[np.float64],
+    progress: Callable[[str], object],
+) -> NDArray[np.float64]:
     """Solve the task's final posture alone (static, last contacts) for the motion's guess."""
-    posture = PredictiveProblem(human, task.final_posture(), target,
-                                replace(config, n_nodes=None, n_control=None, print_level=0,
-                                        max_iter=max(config.max_iter, 1000)))
+    posture = PredictiveProblem(
+        human,
+        task.final_posture(),
+        target,
+        replace(
+            config, n_nodes=None, n_control=None, print_level=0, max_iter=max(config.max_iter, 1000)
+        ),
+    )
     solution = solve(posture, posture.initial_guess(guess))
-    progress(f"  final posture first: {solution.status} after {solution.iterations} iterations, "
-             f"{solution.seconds:.1f} s")
+    progress(
+        f"  final posture first: {solution.status} after {solution.iterations} iterations, "
+        f"{solution.seconds:.1f} s"
+    )
     return solution.qpos[-1] if solution.max_violation < 1e-3 else guess

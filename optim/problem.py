@@ -24,7 +24,7 @@ point of aim) or an angle between the left foot and the target line fixed by the
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import casadi as ca
@@ -175,18 +175,9 @@ class PredictiveProblem:
         self.weight = self.dyn.total_mass * GRAVITY_MS2
         self.torque_scale = self.weight * MOMENT_ARM_SCALE_M * self.human.avatar.stature_m
         self.wrench_scale = self.weight * np.array([1, 1, 1] + [MOMENT_ARM_SCALE_M] * 3)
-        self._sites: dict[str, ca.Function] = {}
         if self.start_qpos is None:
             self.start_qpos = self.human.standing_qpos()
         self._build()
-
-    # Symbolic helpers --------------------------------------------------------------------
-    def site(self, name: str, q: Any) -> tuple[Any, Any]:
-        """World position and rotation of a site at symbolic coordinates ``q``."""
-        if name not in self._sites:
-            self._sites[name] = self.dyn.site_function(name)
-        pos, rot = self._sites[name](q)
-        return pos, rot
 
     def _build(self) -> None:
         grid, cfg, nv = self.grid, self.config, self.nv
@@ -361,7 +352,7 @@ class PredictiveProblem:
                         )
                     n = g.shape[0]
                     tol = np.zeros(n)
-                    tol[n - slip:] = CONTACT_SLIP_TOLERANCE
+                    tol[n - slip :] = CONTACT_SLIP_TOLERANCE
                     out.append(Constraint(label, g, -tol, tol))
                     k += 1
         return out
@@ -470,16 +461,6 @@ class PredictiveProblem:
             Constraint("head upright", head_rot[2, 2], np.array([0.7]), np.array([1.0])),
         ]
 
-    def foot_direction(self, q: Any) -> Any:
-        """Direction of the task's foot area on the ground (its ``e1``), symbolic in ``q``."""
-        _, rot = self.site(f"{self.task.foot_area}_area", q)
-        return rot[:, 0]
-
-    def target_line(self, q: Any) -> Any:
-        """Unit direction on the ground from the rear sight to the target, symbolic in ``q``."""
-        rear, _ = self.site("rifle_rear_sight", q)
-        return self._ground_line(rear)
-
     def _ground_line(self, rear: Any) -> Any:
         u = self.p[:2] - rear[:2]
         return u / ca.norm_2(u)
@@ -558,8 +539,11 @@ class PredictiveProblem:
         blend_all = _smoothstep(s)
         blend_legs = _smoothstep(np.clip(s / legs_done, 0.0, 1.0))
         blend = np.repeat(blend_all[:, None], self.nv, axis=1)
-        lower = [0, 1, 2, 3, 4, 5] + [N_BASE + i for i, name in enumerate(JOINT_NAMES)
-                                      if any(p in name for p in _LEG_JOINT_PARTS)]
+        lower = [0, 1, 2, 3, 4, 5] + [
+            N_BASE + i
+            for i, name in enumerate(JOINT_NAMES)
+            if any(p in name for p in _LEG_JOINT_PARTS)
+        ]
         blend[:, lower] = blend_legs[:, None]
         values = start[None, :] + blend * (final - start)[None, :]
         control = self.grid.fit(values)
@@ -594,9 +578,3 @@ class PredictiveProblem:
         start[:2] = p_final + rot @ (start[:2] - p_start)
         start[3] += turn
         return qpos_from_coordinates(start)
-
-    def with_config(self, **changes: Any) -> PredictiveProblem:
-        """The same problem with some solver options changed (rebuilt)."""
-        return PredictiveProblem(
-            self.human, self.task, self.target, replace(self.config, **changes), self.start_qpos
-        )

@@ -40,8 +40,17 @@ PLOTTED_JOINTS = (
     "left_ankle_dorsiflexion",
 )
 SUMMARY_KEYS = (
-    "task", "npoa_angle_deg", "aim_error_deg", "effort", "discomfort", "peak_torque",
-    "min_ncm_margin", "max_friction_ratio", "ncm_violation_max", "solver_status", "iterations",
+    "task",
+    "npoa_angle_deg",
+    "aim_error_deg",
+    "effort",
+    "discomfort",
+    "peak_torque",
+    "min_ncm_margin",
+    "max_friction_ratio",
+    "ncm_violation_max",
+    "solver_status",
+    "iterations",
     "solve_seconds",
 )
 """The report figures ``predyn solve`` prints on screen."""

@@ -12,6 +12,7 @@ from predyn.optim.dynamics import (
     SymbolicDynamics,
     coordinates_from_qpos,
     euler_rate_matrix,
+    euler_rate_matrix_dot,
     qpos_from_coordinates,
 )
 
@@ -23,14 +24,6 @@ def setup():
     return human, dyn
 
 
-def _euler_rate_matrix_dot(euler, euler_rate):
-    _, pitch, roll = euler
-    sp, cp, sr, cr = np.sin(pitch), np.cos(pitch), np.sin(roll), np.cos(roll)
-    d_pitch = np.array([[-cp, 0, 0], [-sp * sr, 0, 0], [-sp * cr, 0, 0]])
-    d_roll = np.array([[0, 0, 0], [cp * cr, -sr, 0], [-cp * sr, -cr, 0]])
-    return d_pitch * euler_rate[1] + d_roll * euler_rate[2]
-
-
 def _pinocchio_state(q, qd, qdd):
     """Pinocchio (q, v, a) and the map S with v = S qd, for solver coordinates."""
     qpos = qpos_from_coordinates(q)
@@ -38,7 +31,7 @@ def _pinocchio_state(q, qd, qdd):
     mujoco.mju_quat2Mat(rot, qpos[3:7])
     rot = rot.reshape(3, 3)
     e = euler_rate_matrix(q[3:6])
-    e_dot = _euler_rate_matrix_dot(q[3:6], qd[3:6])
+    e_dot = euler_rate_matrix_dot(q[3:6], qd[3:6])
     v_lin, omega = rot.T @ qd[:3], e @ qd[3:6]
     a_lin = rot.T @ qdd[:3] - np.cross(omega, v_lin)
     domega = e @ qdd[3:6] + e_dot @ qd[3:6]
@@ -254,3 +247,11 @@ def test_node_function_matches_separate_functions(setup):
         p, r = (np.asarray(v) for v in dyn.site_function(site)(q))
         np.testing.assert_allclose(pos[:, slot], p.ravel(), atol=1e-12)
         np.testing.assert_allclose(rot[:, slot].reshape(3, 3, order="F"), r, atol=1e-12)
+
+
+def test_euler_rate_matrix_dot_against_finite_differences():
+    rng = np.random.default_rng(7)
+    euler, rate = rng.normal(size=3), rng.normal(size=3)
+    h = 1e-6
+    fd = (euler_rate_matrix(euler + h * rate) - euler_rate_matrix(euler - h * rate)) / (2 * h)
+    np.testing.assert_allclose(euler_rate_matrix_dot(euler, rate), fd, atol=1e-8)
