@@ -38,7 +38,7 @@ import math
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import mujoco
@@ -88,6 +88,25 @@ ZMP_SLACK_M = 0.005
 """ZMPs this close outside the support polygon are left to the QP to decide, m."""
 FORCE_ARROW_M_PER_N = 1e-3
 """Scale of contact-force arrows in recordings, m per N."""
+
+
+class ContactStep(NamedTuple):
+    """The contact analysis of one step: IGE wrench, re-partition and margins."""
+
+    ige_wrench: FloatArray  # (6,) about the CoM, world frame
+    com: FloatArray  # (3,)
+    scheduled: NDArray[np.bool_]  # (n_areas,) areas the schedule wants down
+    touching: NDArray[np.bool_]  # (n_areas,) areas touching the ground
+    active: NDArray[np.bool_]  # (n_areas,) areas in the re-partition
+    wrenches: FloatArray  # (n_areas, 6) world, about each area's centre
+    tau: FloatArray  # (49,) joint torques of the realised motion under NCM
+    margins: FloatArray  # (10,) N and N m
+    violation: float  # N, 0 when a feasible partition exists
+    feasible: bool
+    areas: list[ContactArea]  # the active areas in the world
+    objective: str  # re-partition objective used, or why none was
+    about: FloatArray  # (3,) point of the margins and of ige_about
+    ige_about: FloatArray  # (6,) IGE wrench about ``about``
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -141,7 +160,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self._viewer: Any = None
         self._episode: list[dict[str, Any]] = []
         self._episode_index = 0
-        self._last_contact: dict[str, Any] = {}
+        self._last_contact: ContactStep | None = None
         self._fixed_areas: dict[int, ContactArea] = {}
         self._margin_key: tuple[int, ...] = ()
         self._margin_about = np.zeros(3)
@@ -542,31 +561,31 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         about: FloatArray,
         ige_about: FloatArray,
         excess: float,
-    ) -> dict[str, Any]:
+    ) -> ContactStep:
         """Contact result when the ZMP test proves that no feasible partition exists."""
         fz = -ige_about[2]
         if math.isinf(excess):
             violation = float(np.linalg.norm(ige_about[:3]))
         else:
             violation = fz * excess / self.config.avatar.stature_m
-        return {
-            "ige_wrench": ige,
-            "com": com,
-            "scheduled": scheduled,
-            "touching": touching,
-            "active": active,
-            "wrenches": np.zeros((len(self.area_names), 6)),
-            "tau": self._tau_free[6:].copy(),
-            "margins": np.full(10, -violation),
-            "violation": violation,
-            "feasible": False,
-            "areas": areas,
-            "objective": "zmp_outside",
-            "about": about,
-            "ige_about": ige_about,
-        }
+        return ContactStep(
+            ige_wrench=ige,
+            com=com,
+            scheduled=scheduled,
+            touching=touching,
+            active=active,
+            wrenches=np.zeros((len(self.area_names), 6)),
+            tau=self._tau_free[6:].copy(),
+            margins=np.full(10, -violation),
+            violation=violation,
+            feasible=False,
+            areas=areas,
+            objective="zmp_outside",
+            about=about,
+            ige_about=ige_about,
+        )
 
-    def _contact_analysis(self, qvel_before: FloatArray) -> dict[str, Any]:
+    def _contact_analysis(self, qvel_before: FloatArray) -> ContactStep:
         """Re-partition the IGE wrench of the realised step among the touching areas."""
         m, d = self.model, self.data
         np.subtract(d.qvel, qvel_before, out=self._qacc)
@@ -633,27 +652,28 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
                 margins = np.full(10, -result.violation)
             violation = result.violation
             feasible = result.feasible
-        return {
-            "ige_wrench": ige,
-            "com": com,
-            "scheduled": scheduled,
-            "touching": touching,
-            "active": active,
-            "wrenches": wrenches,
-            "tau": tau,
-            "margins": margins,
-            "violation": violation,
-            "feasible": feasible,
-            "areas": areas,
-            "objective": objective,
-            "about": about,
-            "ige_about": ige_about,
-        }
+        return ContactStep(
+            ige_wrench=ige,
+            com=com,
+            scheduled=scheduled,
+            touching=touching,
+            active=active,
+            wrenches=wrenches,
+            tau=tau,
+            margins=margins,
+            violation=violation,
+            feasible=feasible,
+            areas=areas,
+            objective=objective,
+            about=about,
+            ige_about=ige_about,
+        )
 
     # ----------------------------------------------------------------------------- reward
     def _reward_terms(self) -> dict[str, float]:
         """Raw, unweighted reward terms of this step (see the class docstring)."""
         c = self._last_contact
+        assert c is not None  # set by step() before the rewards
         cfg = self.config.reward
         terms: dict[str, float] = {}
         if self.reference is not None:
@@ -665,17 +685,17 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             terms["com"] = rewards.com_reward(sim, ref, cfg.com_k)
         if self.task.aim:
             terms["aim"] = rewards.exp_kernel(self.aim_error_rad, cfg.aim_k)
-        terms["contacts"] = rewards.contact_share(c["scheduled"], c["touching"])
-        terms["effort"] = rewards.dynamic_effort(c["tau"])
+        terms["contacts"] = rewards.contact_share(c.scheduled, c.touching)
+        terms["effort"] = rewards.dynamic_effort(c.tau)
         terms["discomfort"] = rewards.joint_discomfort(
             self.data.qpos[7:], self.joint_lower, self.joint_upper, cfg.discomfort_k
         )
         tipping, slipping = rewards.normalised_margins(
-            c["margins"], self.body_weight_n, self.config.avatar.stature_m, cfg.margin_clip
+            c.margins, self.body_weight_n, self.config.avatar.stature_m, cfg.margin_clip
         )
         terms["tipping_margin"] = tipping
         terms["slipping_margin"] = slipping
-        terms["ncm_violation"] = c["violation"] / self.body_weight_n
+        terms["ncm_violation"] = c.violation / self.body_weight_n
         terms["alive"] = 1.0
         return terms
 
@@ -724,7 +744,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         # The re-partition QPs are warm-started from the last solve in the process; starting
         # every episode cold makes an episode a function of its seed and actions alone.
         clear_cache()
-        self._record_frame({})
+        self._record_frame(None)
         return self._get_obs(), {"target": self.target.copy()}
 
     def initial_qpos(self) -> FloatArray:
@@ -765,15 +785,13 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
                 "terms": terms,
                 "phase": self.phase,
                 "time_s": self.time_s,
-                "active_areas": [
-                    a for a, on in zip(self.area_names, c["active"], strict=True) if on
-                ],
-                "contact_wrenches": c["wrenches"],
-                "joint_torques": c["tau"],
-                "margins": c["margins"],
-                "ncm_feasible": c["feasible"],
-                "repartition_objective": c["objective"],
-                "ncm_violation_n": c["violation"],
+                "active_areas": [a for a, on in zip(self.area_names, c.active, strict=True) if on],
+                "contact_wrenches": c.wrenches,
+                "joint_torques": c.tau,
+                "margins": c.margins,
+                "ncm_feasible": c.feasible,
+                "repartition_objective": c.objective,
+                "ncm_violation_n": c.violation,
                 "aim_error_deg": math.degrees(self.aim_error_rad),
                 "forbidden_contact": forbidden,
                 "tracking_lost": lost,
@@ -790,25 +808,25 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self.step_seconds += time.perf_counter() - start
         return obs, reward, terminated, False, info
 
-    def _empty_contact(self) -> dict[str, Any]:
+    def _empty_contact(self) -> ContactStep:
         n = len(self.area_names)
         zeros = np.zeros(n, dtype=bool)
-        return {
-            "ige_wrench": np.zeros(6),
-            "com": self.com_position.copy(),
-            "scheduled": self.scheduled_areas,
-            "touching": zeros,
-            "active": zeros,
-            "wrenches": np.zeros((n, 6)),
-            "tau": np.zeros(N_JOINTS),
-            "margins": np.full(10, -np.inf),
-            "violation": self.body_weight_n,
-            "feasible": False,
-            "areas": [],
-            "objective": "none",
-            "about": self.com_position.copy(),
-            "ige_about": np.zeros(6),
-        }
+        return ContactStep(
+            ige_wrench=np.zeros(6),
+            com=self.com_position.copy(),
+            scheduled=self.scheduled_areas,
+            touching=zeros,
+            active=zeros,
+            wrenches=np.zeros((n, 6)),
+            tau=np.zeros(N_JOINTS),
+            margins=np.full(10, -np.inf),
+            violation=self.body_weight_n,
+            feasible=False,
+            areas=[],
+            objective="none",
+            about=self.com_position.copy(),
+            ige_about=np.zeros(6),
+        )
 
     # -------------------------------------------------------------------------- render
     def render(self) -> NDArray[np.uint8] | None:
@@ -843,16 +861,18 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             self._viewer = None
 
     # ----------------------------------------------------------------------- recording
-    def _record_frame(self, contact: Mapping[str, Any]) -> None:
+    def _record_frame(self, contact: ContactStep | None) -> None:
         if self.config.record_path is None:
             return
         self._episode.append(
             {
                 "time": self.time_s,
                 "qpos": self.data.qpos.copy(),
-                "wrenches": contact.get("wrenches", np.zeros((len(self.area_names), 6))),
+                "wrenches": np.zeros((len(self.area_names), 6))
+                if contact is None
+                else contact.wrenches,
                 "centers": self.data.site_xpos[self.area_sites].copy(),
-                "margins": contact.get("margins", np.full(10, -np.inf)),
+                "margins": np.full(10, -np.inf) if contact is None else contact.margins,
             }
         )
 

@@ -109,29 +109,29 @@ def test_repartitioned_wrenches_satisfy_ncm_when_feasible(env_id):
         action = np.clip(_hold_action(env) + noise, -1, 1).astype(np.float32)
         _, _, terminated, truncated, info = env.step(action)
         c = u._last_contact
-        if c["areas"]:
+        if c.areas:
             # A feasible partition exists (exact LP, sec. 11.4), by more than the QP's
             # tolerance: every margin above 0.1 % of the body weight (N or N m). Closer to
             # the edge, OSQP's 1e-6 accuracy cannot tell feasible from infeasible.
-            exists = check_feasibility(c["ige_about"], c["about"], c["areas"]).feasible and (
+            exists = check_feasibility(c.ige_about, c.about, c.areas).feasible and (
                 np.min(info["margins"]) > 1e-3 * u.body_weight_n
             )
-            wrenches = c["wrenches"][c["active"]]
+            wrenches = c.wrenches[c.active]
             if exists:
                 feasible_steps += 1
                 assert info["ncm_feasible"]
-                scale = np.linalg.norm(c["ige_about"][:3])
-                for area, wrench in zip(c["areas"], wrenches, strict=True):
+                scale = np.linalg.norm(c.ige_about[:3])
+                for area, wrench in zip(c.areas, wrenches, strict=True):
                     # NCM (7.7.16), friction pyramid (7.8.1), torsion (7.8.8), to OSQP's
                     # accuracy (1e-6 in the QP's units, forces scaled by the IGE force).
                     rows = area.constraint_matrix @ area.to_local(wrench)
                     assert rows.min() >= -1e-4 * scale, area.name
                     assert wrench[2] > 0.0 or np.allclose(wrench, 0.0, atol=1e-4 * scale)
                 total = np.zeros(6)
-                for area, wrench in zip(c["areas"], wrenches, strict=True):
+                for area, wrench in zip(c.areas, wrenches, strict=True):
                     total[:3] += wrench[:3]
-                    total[3:] += wrench[3:] + np.cross(area.center - c["about"], wrench[:3])
-                np.testing.assert_allclose(total, -c["ige_about"], atol=1e-4 * scale)
+                    total[3:] += wrench[3:] + np.cross(area.center - c.about, wrench[:3])
+                np.testing.assert_allclose(total, -c.ige_about, atol=1e-4 * scale)
                 assert info["terms"]["ncm_violation"] == 0.0
             checked += 1
         if terminated or truncated:
@@ -150,9 +150,9 @@ def test_zmp_shortcut_only_skips_infeasible_steps(env_id):
     for _ in range(150):
         _, _, terminated, truncated, info = env.step(env.action_space.sample())
         c = u._last_contact
-        if c["objective"] == "zmp_outside":
+        if c.objective == "zmp_outside":
             skipped += 1
-            assert not check_feasibility(c["ige_about"], c["about"], c["areas"]).feasible
+            assert not check_feasibility(c.ige_about, c.about, c.areas).feasible
             assert info["terms"]["ncm_violation"] > 0.0 and not info["ncm_feasible"]
         if terminated or truncated:
             env.reset()
