@@ -39,10 +39,15 @@ class ContactFigures(NamedTuple):
     ncm_points: NDArray[np.float64]  # (N, n_areas, 3), nan where the area is off the ground
 
 
-def world_areas(problem: PredictiveProblem, qpos: NDArray[np.float64]) -> list[ContactArea]:
-    """Every contact area of the task placed where the body puts it at ``qpos``."""
+def world_areas(
+    problem: PredictiveProblem, qpos: NDArray[np.float64], data: mujoco.MjData | None = None
+) -> list[ContactArea]:
+    """Every contact area of the task placed where the body puts it at ``qpos``.
+
+    ``data`` is reused (and left with the kinematics of ``qpos``) when given.
+    """
     model = problem.human.mj_model
-    data = mujoco.MjData(model)
+    data = mujoco.MjData(model) if data is None else data
     data.qpos[:] = qpos
     mujoco.mj_kinematics(model, data)
     areas = []
@@ -72,12 +77,10 @@ def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFi
     model = problem.human.mj_model
     data = mujoco.MjData(model)
     for k in range(n_nodes):
-        areas = world_areas(problem, solution.qpos[k])
+        areas = world_areas(problem, solution.qpos[k], data)
         active = [a for a in range(n_areas) if solution.active[k, a]]
         if not active:
             continue
-        data.qpos[:] = solution.qpos[k]
-        mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
         com = data.subtree_com[1].copy()
         ige = np.zeros(6)
