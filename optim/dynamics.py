@@ -194,12 +194,18 @@ class SymbolicDynamics:
             _quat_to_rot(model.site_quat[sid])
         )
 
-    def node_function(self, area_sites: tuple[str, ...], sites: tuple[str, ...]) -> ca.Function:
-        """Torques and site poses at one time node, from one kinematic pass.
+    def node_function(
+        self,
+        area_sites: tuple[str, ...],
+        sites: tuple[str, ...],
+        points: tuple[tuple[str, tuple[float, float, float]], ...] = (),
+    ) -> ca.Function:
+        """Torques, site poses and body points at one time node, from one kinematic pass.
 
-        ``(q, qd, qdd, local (6, n_areas)) -> (tau (nv,), pos (3, n_sites), rot (9, n_sites))``:
-        ``local`` holds the contact wrench of each area site in the site's frame about its
-        origin; ``rot`` holds each site's world rotation, column-major.
+        ``(q, qd, qdd, local (6, n_areas)) -> (tau (nv,), pos (3, n_sites), rot (9, n_sites),
+        points (3, n_points))``: ``local`` holds the contact wrench of each area site in the
+        site's frame about its origin; ``rot`` holds each site's world rotation, column-major;
+        ``points`` are ``(body, position in the body frame)`` pairs, returned in the world.
         """
         model = self._model
         q, qd, qdd = (ca.SX.sym(n, self.nv) for n in ("q", "qd", "qdd"))
@@ -219,15 +225,23 @@ class SymbolicDynamics:
                 return ca.SX.zeros(6, 1), ca.SX.zeros(3, 1)
             return ca.horzcat(*wrenches), ca.horzcat(*points)
 
-        tau, _ = self._rnea(q, qd, qdd, None, None, bodies=bodies, external=external)
+        tau, world = self._rnea(q, qd, qdd, None, None, bodies=bodies, external=external)
         pos = ca.horzcat(*[poses[s][0] for s in sites]) if sites else ca.SX.zeros(3, 0)
         rot = ca.horzcat(*[ca.vec(poses[s][1]) for s in sites]) if sites else ca.SX.zeros(9, 0)
+        body_points = [world[self.last_link[model.body(b).id]] for b, _ in points]
+        world_points = (
+            ca.horzcat(
+                *[p + r @ ca.DM(at) for (p, r), (_, at) in zip(body_points, points, strict=True)]
+            )
+            if points
+            else ca.SX.zeros(3, 0)
+        )
         return ca.Function(
             "node",
             [q, qd, qdd, local],
-            [tau, pos, rot],
+            [tau, pos, rot, world_points],
             ["q", "qd", "qdd", "local"],
-            ["tau", "pos", "rot"],
+            ["tau", "pos", "rot", "points"],
         )
 
     def _rnea(

@@ -118,6 +118,34 @@ def predict(
     return Prediction(problem, solution, figures, report, paths)
 
 
+def solve_final_posture(
+    human: HumanModel,
+    task: TaskSpec,
+    target: NDArray[np.float64],
+    config: SolverConfig | None = None,
+    guess: NDArray[np.float64] | None = None,
+) -> tuple[PredictiveProblem, Solution]:
+    """Solve the task's final posture alone: static, with the last phase's contacts.
+
+    For ``kneel`` this is the kneeling firing posture; for ``aim`` the standing one. ``guess``
+    defaults to the inverse-kinematics posture. Returns the three-node problem and its solution.
+    """
+    config = config or SolverConfig()
+    target_v = np.asarray(target, dtype=float)
+    check_target(task, target_v)
+    if guess is None:
+        guess = initial_final_pose(human, task, target_v)
+    posture = PredictiveProblem(
+        human,
+        task.final_posture(),
+        target_v,
+        replace(
+            config, n_nodes=None, n_control=None, print_level=0, max_iter=max(config.max_iter, 1000)
+        ),
+    )
+    return posture, solve(posture, posture.initial_guess(guess))
+
+
 def _final_posture(
     human: HumanModel,
     task: TaskSpec,
@@ -126,16 +154,8 @@ def _final_posture(
     guess: NDArray[np.float64],
     progress: Callable[[str], object],
 ) -> NDArray[np.float64]:
-    """Solve the task's final posture alone (static, last contacts) for the motion's guess."""
-    posture = PredictiveProblem(
-        human,
-        task.final_posture(),
-        target,
-        replace(
-            config, n_nodes=None, n_control=None, print_level=0, max_iter=max(config.max_iter, 1000)
-        ),
-    )
-    solution = solve(posture, posture.initial_guess(guess))
+    """The solved final posture for the motion's guess (the IK posture if that solve fails)."""
+    _, solution = solve_final_posture(human, task, target, config, guess)
     progress(
         f"  final posture first: {solution.status} after {solution.iterations} iterations, "
         f"{solution.seconds:.1f} s"

@@ -14,7 +14,8 @@ Constraints, at every node unless said otherwise: equations of motion of the fre
 contact wrenches balance the IGE wrench); torque limits; joint limits (bounds on the control
 points, which bound the whole profile); every area on the ground stays put with its normal up;
 NCM, friction pyramid and linear torsion for every such wrench (eq. 7.7.16, 7.8.1, 7.8.8);
-no ground penetration; static start and end; the start posture; and, at the end, the task's
+no ground penetration; collision avoidance of the task's groups (appendix A,
+:mod:`predyn.optim.collision`); static start and end; the start posture; and, at the end, the task's
 touches and the aiming constraints of sec. 5.9 and table 5.5: rifle butt at the right shoulder,
 right eye behind the sights on the sight line, the sight line through the target, left hand
 under the handguard with the palm up and across the rifle, head facing along the rifle. The
@@ -38,6 +39,7 @@ from predyn.envs.human.model import HumanModel
 from predyn.envs.human.skeleton import build_body_plan
 from predyn.envs.tasks import TaskSpec
 from predyn.optim.bspline import SplineGrid
+from predyn.optim.collision import CollisionPairs
 from predyn.optim.dynamics import (
     N_BASE,
     SymbolicDynamics,
@@ -87,6 +89,10 @@ AIM_SITES = (
     "cyclopean_eye",
 )
 """Sites the final-frame aiming constraints use."""
+ZMP_MIN_NORMAL_SHARE = 0.05
+"""ZMP method: the smallest total normal ground reaction, a share of body weight."""
+ZMP_DISTANCE_EPS_M = 1e-4
+"""ZMP method: smoothing length of the area-to-ZMP distances of the partition ratios, m."""
 """Allowed distance of the right eye behind the rear sight along the sight line, m."""
 
 
@@ -95,7 +101,8 @@ class SolverConfig:
     """Options of a predictive-dynamics solve."""
 
     contact: Literal["ncm", "zmp"] = "ncm"
-    """Contact model: NCM wrenches as variables (default) or the ZMP method (not yet here)."""
+    """Contact model: NCM wrenches as variables (default), or the ZMP method of sec. 4.6 (the
+    ZMP in the support polygon and the IGE wrench partitioned uniformly, eqs. 4.6.3-4.6.7)."""
     azimuth_deg: float | None = None
     """Angle of the left foot to the right of the target line; ``None`` lets it be optimised."""
     mu: float = 0.8
@@ -104,6 +111,8 @@ class SolverConfig:
     """Exponent parameter ``k`` of eq. 5.11.1."""
     discomfort_scale: float = 1e-3
     """``scale`` of eq. 5.11.1 (per joint, per second)."""
+    collision_avoidance: bool = True
+    """Keep the task's collision groups apart (appendix A) at every node."""
     wrench_regularization: float = 1e-4
     """Weight of the squared scaled wrenches, making the partition unique."""
     n_nodes: int | None = None
@@ -185,7 +194,14 @@ class PredictiveProblem:
         sym = ca.SX
         control = sym.sym("control", grid.n_control, nv)
         wrench = sym.sym("wrench", 6 * n_areas, n_nodes)
-        self.x = ca.vertcat(ca.vec(control), ca.vec(wrench))
+        self.n_support_corners = [4 * int(row.sum()) for row in self.active]
+        support = (
+            sym.sym("support_weights", sum(self.n_support_corners))
+            if cfg.contact == "zmp"
+            else sym.zeros(0, 1)
+        )
+        # The ZMP method's extra variables: convex weights of the support corners, placing the ZMP.
+        self.x = ca.vertcat(ca.vec(control), ca.vec(wrench), support)
         self.p = sym.sym("target", 3)
         """The target (world, m) is a parameter: one built solver serves every target."""
         self.n_control_vars = grid.n_control * nv
@@ -224,15 +240,36 @@ class PredictiveProblem:
                 (*regular, *final_sites, f"{self.task.foot_area}_area", "rifle_rear_sight")
             )
         )
-        node_fn = self.dyn.node_function(area_sites, regular)
-        final_fn = self.dyn.node_function(area_sites, final)
+        self.collisions = (
+            CollisionPairs.build(model, self.task.collisions)
+            if cfg.collision_avoidance
+            else CollisionPairs((), ())
+        )
+        points = self.collisions.body_points()
+        node_fn = self.dyn.node_function(area_sites, regular, points)
+        final_fn = self.dyn.node_function(area_sites, final, points)
         self.poses: list[dict[str, tuple[Any, Any]]] = []
+        node_wrenches: list[list[Any]] = []
         for k in range(n_nodes):
             q, qd, qdd = q_nodes[k, :].T, qd_nodes[k, :].T, qdd_nodes[k, :].T
             scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, max(n_areas, 1))
             local = ca.reshape(wrench[:, k], 6, n_areas) * scale_w if n_areas else sym.zeros(6, 1)
             names = final if k == n_nodes - 1 else regular
-            tau, pos, rot = (final_fn if k == n_nodes - 1 else node_fn)(q, qd, qdd, local)
+            tau, pos, rot, world_points = (final_fn if k == n_nodes - 1 else node_fn)(
+                q, qd, qdd, local
+            )
+            if points:
+                clear = self.collisions.clearances(
+                    {p: world_points[:, i] for i, p in enumerate(points)}
+                )
+                constraints.append(
+                    Constraint(
+                        f"collision avoidance, node {k}",
+                        clear,
+                        np.zeros(clear.shape[0]),
+                        np.full(clear.shape[0], np.inf),
+                    )
+                )
             self.poses.append(
                 {name: (pos[:, i], ca.reshape(rot[:, i], 3, 3)) for i, name in enumerate(names)}
             )
@@ -240,8 +277,9 @@ class PredictiveProblem:
             for a, _area in enumerate(self.body_areas):
                 p_a, r_a = self.poses[k][area_sites[a]]
                 w_world.append(ca.vertcat(r_a @ local[:3, a], r_a @ local[3:, a]))
-                if self.active[k, a]:
+                if self.active[k, a] and cfg.contact == "ncm":
                     ncm_rows.append(ca.DM(g_local[a]) @ wrench[6 * a : 6 * a + 6, k])
+            node_wrenches.append(w_world)
             taus.append(tau)
             world_wrenches.append(ca.horzcat(*w_world) if w_world else sym.zeros(6, 1))
             scale = ca.DM([self.weight] * 3 + [self.weight * 1.0] * 3)
@@ -270,6 +308,8 @@ class PredictiveProblem:
                     np.full(rows.shape[0], np.inf),
                 )
             )
+        if cfg.contact == "zmp":
+            constraints += self._zmp_constraints(node_wrenches, support)
         constraints += self._contact_constraints()
         constraints += self._ground_constraints()
         constraints += self._boundary_constraints(control)
@@ -294,6 +334,87 @@ class PredictiveProblem:
         regular = cfg.wrench_regularization * ca.sumsqr(wrench) / n_nodes
         self.f = effort + discomfort + regular
         self.lbx, self.ubx = self._bounds(joint_lo, joint_hi)
+
+    def _zmp_constraints(self, node_wrenches: list[list[Any]], support: Any) -> list[Constraint]:
+        """The ZMP method of sec. 4.6 on the ground plane, written on the wrench variables.
+
+        At every node with contact: the total ground reaction pushes up; its ZMP ``z`` (the
+        ground point about which its moment is vertical, sec. 3.2) is a convex combination
+        of the corners of the areas on the ground, i.e. inside the support polygon (sec. 4.3);
+        and the reaction is partitioned uniformly (eqs. 4.6.3-4.6.7): area ``a`` takes the
+        share ``r_a`` of the force and of the moment about the ZMP, ``r_a`` inversely
+        proportional to the distance of its centre from the ZMP. The partition equations of
+        the last area follow from the others and equilibrium, so they are left out.
+        """
+        out: list[Constraint] = []
+        offset = 0
+        for k, wrenches in enumerate(node_wrenches):
+            on = np.flatnonzero(self.active[k])
+            if not len(on):
+                continue
+            corners = []
+            for a in on:
+                area = self.body_areas[a]
+                p_a, r_a = self.poses[k][f"{area.name}_area"]
+                half_l, half_w = 0.5 * area.size[0], 0.5 * area.size[1]
+                for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                    corners.append(p_a + r_a @ ca.DM([u * half_l, v * half_w, 0.0]))
+            n_corners = self.n_support_corners[k]
+            lam = support[offset : offset + n_corners]
+            offset += n_corners
+            corner_xy = ca.horzcat(*[c[:2] for c in corners])  # (2, n_corners)
+            zmp_xy = corner_xy @ lam
+            force = sum((wrenches[a][:3] for a in on), ca.SX.zeros(3))
+            moment_o = sum(
+                (
+                    wrenches[a][3:]
+                    + ca.cross(self.poses[k][f"{self.area_names[a]}_area"][0], wrenches[a][:3])
+                    for a in on
+                ),
+                ca.SX.zeros(3),
+            )
+            zmp = ca.vertcat(zmp_xy, 0.0)
+            moment_z = moment_o - ca.cross(zmp, force)
+            w = self.weight
+            out.append(
+                Constraint(
+                    f"ZMP in the support polygon, node {k}",
+                    ca.vertcat(moment_z[:2] / (w * MOMENT_ARM_SCALE_M), ca.sum1(lam)),
+                    np.array([0.0, 0.0, 1.0]),
+                    np.array([0.0, 0.0, 1.0]),
+                )
+            )
+            out.append(
+                Constraint(
+                    f"ground reaction pushes, node {k}",
+                    force[2] / w,
+                    np.array([ZMP_MIN_NORMAL_SHARE]),
+                    np.array([np.inf]),
+                )
+            )
+            if len(on) < 2:
+                continue
+            centres = [self.poses[k][f"{self.area_names[a]}_area"][0] for a in on]
+            inverse = [
+                1.0 / ca.sqrt(ca.sumsqr(c[:2] - zmp_xy) + ZMP_DISTANCE_EPS_M**2) for c in centres
+            ]
+            total_inverse = sum(inverse[1:], inverse[0])
+            rows = []
+            for i, a in enumerate(on[:-1]):
+                share = inverse[i] / total_inverse
+                f_a, m_a = wrenches[a][:3], wrenches[a][3:]
+                rows.append((f_a - share * force) / w)
+                rows.append(
+                    (m_a + ca.cross(centres[i] - zmp, f_a) - share * moment_z)
+                    / (w * MOMENT_ARM_SCALE_M)
+                )
+            g = ca.vertcat(*rows)
+            out.append(
+                Constraint(
+                    f"uniform partition, node {k}", g, np.zeros(g.shape[0]), np.zeros(g.shape[0])
+                )
+            )
+        return out
 
     def _contact_constraints(self) -> list[Constraint]:
         """Areas on the ground touch it and do not slip (seed: 'fixed on the ground').
@@ -503,20 +624,30 @@ class PredictiveProblem:
             w_hi[6 * a : 6 * a + 6, off] = 0.0
         lbx.append(w_lo.T.ravel())  # vec() of (6n, n_nodes) is column-major
         ubx.append(w_hi.T.ravel())
+        n_support = self.x.shape[0] - self.n_control_vars - 6 * n_areas * n_nodes
+        lbx.append(np.zeros(n_support))
+        ubx.append(np.ones(n_support))
         return np.concatenate(lbx), np.concatenate(ubx)
 
     # Numeric helpers ---------------------------------------------------------------------
     def pack(
         self, control: NDArray[np.float64], wrench: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Decision vector from control points ``(nc, nv)`` and scaled wrenches ``(6n, N)``."""
-        return np.concatenate([control.T.ravel(), wrench.T.ravel()])
+        """Decision vector from control points ``(nc, nv)`` and scaled wrenches ``(6n, N)``.
+
+        The ZMP method's support weights start uniform over each node's corners.
+        """
+        support = [np.full(n, 1.0 / n) for n in self.n_support_corners if n]
+        if self.config.contact != "zmp":
+            support = []
+        return np.concatenate([control.T.ravel(), wrench.T.ravel(), *support])
 
     def unpack(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Control points ``(nc, nv)`` and scaled local wrenches ``(6 n_areas, n_nodes)``."""
         nc, nv = self.grid.n_control, self.nv
         control = x[: nc * nv].reshape(nv, nc).T
-        wrench = x[nc * nv :].reshape(self.grid.n_nodes, -1).T
+        n_wrench = 6 * len(self.area_names) * self.grid.n_nodes
+        wrench = x[nc * nv : nc * nv + n_wrench].reshape(self.grid.n_nodes, -1).T
         return control, wrench
 
     def initial_guess(self, final_qpos: NDArray[np.float64]) -> NDArray[np.float64]:

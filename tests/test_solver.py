@@ -152,3 +152,60 @@ def test_posture_follows_the_target(human, aim):
         return np.degrees(np.arcsin(bore[2] / np.linalg.norm(bore)))
 
     assert bore_pitch(high) > bore_pitch(aim) + 15
+
+
+@pytest.mark.slow
+def test_zmp_method_is_the_uniform_partition_and_breaks_ncm(human, aim):
+    """The ZMP option (sec. 4.6): at every node the ZMP lies in the support polygon and the
+    solver's wrenches equal the legacy partition of `envs.contact.zmp_partition` of the same
+    IGE wrench; every NCM point sits at the ZMP (Theorem 8.2), so the two feet are never both
+    NCM-feasible (Corollary 8.1)."""
+    from predyn.envs.contact import (
+        ncm_constraint,
+        ncm_point,
+        shift_wrench,
+        zmp_constraint,
+        zmp_partition,
+    )
+    from predyn.optim.export import world_areas
+
+    zmp = predict("aim", human, None, SolverConfig(**COARSE, contact="zmp"))
+    sol = zmp.solution
+    assert sol.success, sol.status
+    assert np.max(np.abs(sol.tau[:, :N_BASE])) < 1e-5 * zmp.problem.weight
+    for k in range(len(sol.times)):
+        areas = world_areas(zmp.problem, sol.qpos[k])
+        about = np.zeros(3)
+        pairs = list(zip(areas, sol.wrenches[k], strict=True))
+        ige = -sum(shift_wrench(w, a.center, about) for a, w in pairs)
+        check = zmp_constraint(ige, about, areas)
+        assert check.satisfied and check.signed_distance > -1e-6
+        legacy = zmp_partition(ige, about, areas)
+        np.testing.assert_allclose(sol.wrenches[k], legacy.wrenches, atol=1e-4 * zmp.problem.weight)
+        for area, w in pairs:
+            np.testing.assert_allclose(ncm_point(area, w), check.point, atol=1e-5)
+        feasible = [ncm_constraint(a, w).satisfied for a, w in pairs]
+        assert not (any(feasible[:2]) and any(feasible[2:]))  # left foot areas, right foot areas
+    assert zmp.figures.ncm_violation_max > 1e-3 * zmp.problem.weight  # NCM method: 0
+    assert aim.figures.ncm_violation_max < 1e-6 * aim.problem.weight
+
+
+@pytest.mark.slow
+def test_solved_motion_keeps_the_collision_groups_apart(human, aim):
+    """Clearances of the task's groups at every node, from MuJoCo's kinematics (not the
+    solver's symbolic ones), are non-negative; the solve has rows for all of them."""
+    import casadi as ca
+    import mujoco
+
+    pairs = aim.problem.collisions
+    assert len(pairs.pairs) > 50 and "left_leg-right_leg" in pairs.labels
+    model = human.mj_model
+    data = mujoco.MjData(model)
+    for qpos in aim.solution.qpos:
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        world = {
+            (b, p): ca.DM(data.body(b).xpos + data.body(b).xmat.reshape(3, 3) @ np.array(p))
+            for b, p in pairs.body_points()
+        }
+        assert np.min(np.asarray(pairs.clearances(world))) > -1e-6

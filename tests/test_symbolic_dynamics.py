@@ -234,7 +234,7 @@ def test_node_function_matches_separate_functions(setup):
     sites = ("rifle_rear_sight", "right_knee")
     node = dyn.node_function(areas, sites)
     local = rng.normal(size=(6, 2)) * 50
-    tau, pos, rot = (np.asarray(v) for v in node(q, qd, qdd, local))
+    tau, pos, rot, _ = (np.asarray(v) for v in node(q, qd, qdd, local))
     wrenches, points = np.zeros((6, 2)), np.zeros((3, 2))
     for slot, site in enumerate(areas):
         p, r = (np.asarray(v) for v in dyn.site_function(site)(q))

@@ -5,6 +5,7 @@ the left foot alone on the ground; (c) the ball of the right foot (its toes) com
 right knee comes down. The left elbow rests on the left knee at the end.
 """
 
+from predyn.envs.tasks.aim import AIMING_COLLISIONS
 from predyn.envs.tasks.spec import ContactPhase, TaskSpec, Touch
 
 LEFT_FOOT = ("left_sole", "left_toe")
@@ -21,6 +22,7 @@ KNEEL = TaskSpec(
     ),
     aim=True,
     touches=(Touch("left_elbow", "left_knee_top", 0.03),),
+    collisions=AIMING_COLLISIONS,
     default_target=(10.0, 0.0, 0.95),
     n_control=14,
     n_nodes=21,

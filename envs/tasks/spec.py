@@ -51,6 +51,9 @@ class TaskSpec:
     touches: tuple[Touch, ...] = ()
     default_target: tuple[float, float, float] = (10.0, 0.0, 1.4)
     """Target in the world, m; the avatar starts facing +x."""
+    collisions: tuple[tuple[str, str], ...] = ()
+    """Pairs of collision groups kept apart at every node (seed appendix A; the group names are
+    those of :mod:`predyn.optim.collision`, e.g. ``("left_leg", "right_leg")``)."""
     foot_area: str = "left_sole"
     """The area whose direction on the ground gives the natural point of aim angle."""
     start: str = "standing"
@@ -65,10 +68,16 @@ class TaskSpec:
         Solving it first gives the full motion a balanced end posture to start from.
         """
         last = self.phases[-1]
-        return replace(self, name=f"{self.name}_posture",
-                       description=f"final posture of {self.name}", duration_s=1.0,
-                       phases=(ContactPhase(0.0, 1.0, last.areas, last.label),), start="free",
-                       n_control=4, n_nodes=3)
+        return replace(
+            self,
+            name=f"{self.name}_posture",
+            description=f"final posture of {self.name}",
+            duration_s=1.0,
+            phases=(ContactPhase(0.0, 1.0, last.areas, last.label),),
+            start="free",
+            n_control=4,
+            n_nodes=3,
+        )
 
     def areas_at(self, share: float) -> tuple[str, ...]:
         """Areas on the ground at a time share in [0, 1] (phases are half-open but the last)."""
