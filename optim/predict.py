@@ -140,7 +140,12 @@ def solve_final_posture(
         task.final_posture(),
         target_v,
         replace(
-            config, n_nodes=None, n_control=None, print_level=0, max_iter=max(config.max_iter, 1000)
+            config,
+            n_nodes=None,
+            n_control=None,
+            print_level=0,
+            max_iter=max(config.max_iter, 1000),
+            hessian="exact",  # three nodes: the exact Hessian is cheap and converges
         ),
     )
     return posture, solve(posture, posture.initial_guess(guess))
