@@ -7,6 +7,9 @@ cold solve (from the inverse-kinematics guess) and a warm solve from that soluti
 neighbouring target (0.5 m to the left, 0.1 m up); iterations; whether every node meets NCM,
 friction (mu = 0.8) and torsion to 1e-6 of body weight; and the natural-point-of-aim angle next
 to the seed's (about 30 degrees standing, 42 kneeling) and the field manual's (45 kneeling).
+With ``--zmp``, the same task is solved with the ZMP method too (sec. 4.6) and the ratio of
+the two efforts and the ZMP method's NCM violations are printed (the seed's chapter 9
+comparison, on our own motion).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["aim"], choices=["aim", "kneel"])
     parser.add_argument("--coarse", action="store_true", help="5 nodes, 4 control points")
+    parser.add_argument("--zmp", action="store_true", help="also solve with the ZMP method")
     args = parser.parse_args()
     grid = {"n_nodes": 5, "n_control": 4} if args.coarse else {}
     human = HumanModel()
@@ -62,6 +66,14 @@ def main() -> None:
         manual = FIELD_MANUAL_NPOA_DEG.get(name)
         print(f"natural point of aim: {cold.report['npoa_angle_deg']:.1f} deg (seed ~{seed} deg"
               + (f", field manual {manual} deg" if manual else "") + ")")
+        if args.zmp:
+            zmp = predict(name, human, None, SolverConfig(**grid, contact="zmp"))
+            ratio = zmp.solution.effort / cold.solution.effort
+            print(f"ZMP method: {zmp.solution.status}, {zmp.solution.iterations} iterations; "
+                  f"effort ZMP / NCM = {ratio:.2f}; NCM rows violated by up to "
+                  f"{zmp.figures.ncm_violation_max:.1f} N, smallest NCM margin "
+                  f"{zmp.figures.min_ncm_margin_m * 1000:.0f} mm (NCM method: "
+                  f"{cold.figures.min_ncm_margin_m * 1000:.1f} mm)")
 
 
 if __name__ == "__main__":

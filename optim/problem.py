@@ -89,6 +89,16 @@ AIM_SITES = (
     "cyclopean_eye",
 )
 """Sites the final-frame aiming constraints use."""
+THROUGHOUT_SITES = (
+    "rifle_rear_sight",
+    "rifle_front_sight",
+    "left_grasp",
+    "left_palm_area",
+    "cyclopean_eye",
+)
+"""Sites of the hand and head constraints that hold at every node (tables 5.4, 5.5)."""
+LOOK_FORWARD_MAX_SIN = 0.7
+"""Looking forward: the gaze at most asin(0.7) = 44 deg above or below the horizon."""
 ZMP_MIN_NORMAL_SHARE = 0.05
 """ZMP method: the smallest total normal ground reaction, a share of body weight."""
 ZMP_DISTANCE_EPS_M = 1e-4
@@ -121,7 +131,13 @@ class SolverConfig:
     """Control points per coordinate; ``None`` takes the task's."""
     max_iter: int = 1500
     tol: float = 1e-6
+    """IPOPT's tolerance on the (scaled) optimality error."""
+    acceptable_tol: float = 1e-3
+    """IPOPT stops "acceptable" after ``acceptable_iter`` iterates within this optimality
+    error, with the constraints still met to ``constraint_tol`` and the objective settled."""
+    acceptable_iter: int = 10
     constraint_tol: float = 1e-6
+    """Largest constraint violation of a solution (IPOPT's ``constr_viol_tol``)."""
     hessian: Literal["exact", "limited-memory"] = "exact"
     mu_strategy: Literal["monotone", "adaptive"] = "monotone"
     print_level: int = 0
@@ -231,7 +247,8 @@ class PredictiveProblem:
         k_exp = 2 * cfg.discomfort_k
         mid, half = 0.5 * (joint_hi + joint_lo), 0.5 * (joint_hi - joint_lo)
         area_sites = tuple(f"{a.name}_area" for a in self.body_areas)
-        regular = tuple(dict.fromkeys((*area_sites, *GROUND_SITES)))
+        throughout = THROUGHOUT_SITES if self.task.hands_and_head_throughout else ()
+        regular = tuple(dict.fromkeys((*area_sites, *GROUND_SITES, *throughout)))
         final_sites = [*AIM_SITES] if self.task.aim else []
         for touch in self.task.touches:
             final_sites += [touch.site_a, touch.site_b]
@@ -313,6 +330,13 @@ class PredictiveProblem:
         constraints += self._contact_constraints()
         constraints += self._ground_constraints()
         constraints += self._boundary_constraints(control)
+        if self.task.hands_and_head_throughout:
+            # From the start, or, from the standing posture (rifle in the right hand, left arm
+            # down), once the first contact phase is over; the last node aims in full.
+            first = 0.0 if self.task.start == "free" else self.task.phases[0].end
+            for k in range(n_nodes - 1):
+                if grid.times[k] >= first * grid.duration - 1e-9:
+                    constraints += self._hands_and_head_constraints(k)
         if self.task.aim:
             constraints += self._aim_constraints()
         for touch in self.task.touches:
@@ -509,7 +533,10 @@ class PredictiveProblem:
             ),
         ]
         if self.task.start == "standing":
-            fixed = [2, 4, 5] + list(range(N_BASE, self.nv))  # free: where it stands, heading
+            # The avatar stands at the origin; only its heading is free (the natural point of
+            # aim). Leaving the position free too lets it drift to its bounds: the objective is
+            # nearly flat in it.
+            fixed = [0, 1, 2, 4, 5] + list(range(N_BASE, self.nv))
         else:
             fixed = [0, 1]  # the pelvis starts above the origin; the posture is predicted
         out.append(Constraint("start posture", q0[fixed], start[fixed], start[fixed]))
@@ -580,6 +607,33 @@ class PredictiveProblem:
                 "look along the rifle", ca.dot(head_rot[:, 0], d), np.array([0.8]), np.array([1.0])
             ),
             Constraint("head upright", head_rot[2, 2], np.array([0.7]), np.array([1.0])),
+        ]
+
+    def _hands_and_head_constraints(self, k: int) -> list[Constraint]:
+        """Left palm almost up and across the rifle, head upright looking forward, at node k."""
+        pose = self.poses[k]
+        rear, _ = pose["rifle_rear_sight"]
+        front, _ = pose["rifle_front_sight"]
+        d = (front - rear) / self.human.rifle.spec.sight_radius
+        _, hand_rot = pose["left_grasp"]
+        _, palm_rot = pose["left_palm_area"]
+        _, head_rot = pose["cyclopean_eye"]
+        return [
+            Constraint(
+                f"left palm almost up, node {k}", -palm_rot[2, 2], np.array([0.5]), np.array([1.0])
+            ),
+            Constraint(
+                f"left hand across the rifle, node {k}",
+                ca.dot(hand_rot[:, 2], d),
+                np.array([-0.35]),
+                np.array([0.35]),
+            ),
+            Constraint(
+                f"look forward, node {k}",
+                ca.vertcat(head_rot[2, 2], head_rot[2, 0]),
+                np.array([0.7, -LOOK_FORWARD_MAX_SIN]),
+                np.array([1.0, LOOK_FORWARD_MAX_SIN]),
+            ),
         ]
 
     def _ground_line(self, rear: Any) -> Any:
@@ -654,21 +708,29 @@ class PredictiveProblem:
         """Smooth interpolation from the start posture to ``final_qpos``, weight on the feet.
 
         A standing start is first turned and moved on the ground so that its first
-        ground-fixed area (the task's foot) lies where ``final_qpos`` puts it.
+        ground-fixed area (the task's foot) lies where ``final_qpos`` puts it; then the whole
+        guess is moved so that it starts where the avatar stands.
         """
         final = coordinates_from_qpos(final_qpos)
         if self.task.start == "standing":
             start = coordinates_from_qpos(self._aligned_start(final_qpos))
+            assert self.start_qpos is not None  # set in __post_init__
+            shift = self.start_qpos[:2] - start[:2]  # the whole guess moves to the start spot
+            start[:2] += shift
+            final[:2] += shift
         else:
             start = final.copy()
         final[3] = start[3] + np.arctan2(np.sin(final[3] - start[3]), np.cos(final[3] - start[3]))
         s = self.grid.times / self.grid.duration
-        # The base and legs reach their final configuration by the start of the next-to-last
-        # contact phase (when the last feet contacts land); the upper body over the whole motion.
+        # The upper body reaches its final configuration (rifle up, left hand under it) by the
+        # end of the first contact phase; the base and legs then move, to be in their final
+        # configuration by the start of the next-to-last phase (when the last feet land).
         phases = self.task.phases
         legs_done = phases[-2].start if len(phases) >= 3 else 1.0
-        blend_all = _smoothstep(s)
-        blend_legs = _smoothstep(np.clip(s / legs_done, 0.0, 1.0))
+        legs_start = phases[0].end if len(phases) >= 3 else 0.0
+        upper_done = legs_start if legs_start > 0 else 1.0
+        blend_all = _smoothstep(np.clip(s / upper_done, 0.0, 1.0))
+        blend_legs = _smoothstep(np.clip((s - legs_start) / (legs_done - legs_start), 0.0, 1.0))
         blend = np.repeat(blend_all[:, None], self.nv, axis=1)
         lower = [0, 1, 2, 3, 4, 5] + [
             N_BASE + i

@@ -13,6 +13,8 @@ from predyn.optim.dynamics import N_BASE, qpos_from_coordinates
 from predyn.optim.problem import PredictiveProblem
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+ACCEPTABLE_OBJECTIVE_CHANGE = 1e-5
+"""An acceptable iterate also needs the objective to change by less than this (relative)."""
 
 
 class SolveFailed(RuntimeError):
@@ -50,7 +52,9 @@ def _ipopt_options(problem: PredictiveProblem, warm: bool) -> dict[str, Any]:
         "ipopt.max_iter": cfg.max_iter,
         "ipopt.tol": cfg.tol,
         "ipopt.constr_viol_tol": cfg.constraint_tol,
-        "ipopt.acceptable_tol": 1e-4,
+        "ipopt.acceptable_tol": cfg.acceptable_tol,
+        "ipopt.acceptable_iter": cfg.acceptable_iter,
+        "ipopt.acceptable_obj_change_tol": ACCEPTABLE_OBJECTIVE_CHANGE,
         "ipopt.acceptable_constr_viol_tol": cfg.constraint_tol,
         "ipopt.print_level": cfg.print_level,
         "ipopt.hessian_approximation": cfg.hessian,

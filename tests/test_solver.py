@@ -209,3 +209,22 @@ def test_solved_motion_keeps_the_collision_groups_apart(human, aim):
             for b, p in pairs.body_points()
         }
         assert np.min(np.asarray(pairs.clearances(world))) > -1e-6
+
+
+@pytest.mark.slow
+def test_left_palm_up_and_head_forward_at_every_node(human, aim):
+    """Table 5.5's rows that hold throughout the motion, checked with MuJoCo's kinematics."""
+    import mujoco
+
+    model = human.mj_model
+    data = mujoco.MjData(model)
+    for qpos in aim.solution.qpos:
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        palm = data.site("left_palm_area").xmat.reshape(3, 3)
+        head = data.site("cyclopean_eye").xmat.reshape(3, 3)
+        bore = data.site("rifle_front_sight").xpos - data.site("rifle_rear_sight").xpos
+        hand = data.site("left_grasp").xmat.reshape(3, 3)
+        assert -palm[2, 2] >= 0.5 - 1e-6  # palm faces up
+        assert abs(hand[:, 2] @ bore / np.linalg.norm(bore)) <= 0.35 + 1e-6  # across the rifle
+        assert head[2, 2] >= 0.7 - 1e-6 and abs(head[2, 0]) <= 0.7 + 1e-6  # upright, forward

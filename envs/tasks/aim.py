@@ -23,6 +23,7 @@ AIM = TaskSpec(
     duration_s=1.0,
     phases=(ContactPhase(0.0, 1.0, FEET, "both feet on the ground"),),
     aim=True,
+    hands_and_head_throughout=True,
     collisions=AIMING_COLLISIONS,
     default_target=(10.0, 0.0, 1.45),
     start="free",

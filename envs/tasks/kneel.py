@@ -3,6 +3,13 @@
 The contact schedule of table 4.1: (a) both feet flat; (b) the right foot lifts and steps back,
 the left foot alone on the ground; (c) the ball of the right foot (its toes) comes down; (d) the
 right knee comes down. The left elbow rests on the left knee at the end.
+
+The grid has as many B-spline control points as time nodes (an interpolating spline: the node
+values are free and the spline supplies consistent velocities and accelerations). With fewer
+control points than nodes, a foot that stays on the ground while the pelvis drops ties the leg's
+spline to the inverse kinematics of the base's at every node, which it cannot follow: with 14
+control points on 21 nodes IPOPT stalled at a largest violation of 3e-4 (contact slips) or
+declared the problem infeasible, with 21 on 21 it met every constraint to 4e-6.
 """
 
 from predyn.envs.tasks.aim import AIMING_COLLISIONS
@@ -22,8 +29,9 @@ KNEEL = TaskSpec(
     ),
     aim=True,
     touches=(Touch("left_elbow", "left_knee_top", 0.03),),
+    hands_and_head_throughout=True,
     collisions=AIMING_COLLISIONS,
     default_target=(10.0, 0.0, 0.95),
-    n_control=14,
-    n_nodes=21,
+    n_control=15,
+    n_nodes=15,
 )
