@@ -5,12 +5,15 @@ kneeling), an IGE wrench following a smooth trajectory sampled at 1 kHz. Prints 
 call, including Python) and the ratio against a plain scipy.optimize formulation of the same
 problem measured in the same run:
 
-* re-partitioning: the default path (last active set, primal-dual active-set search, HiGHS
+* re-partitioning: the default path (last active set, dual active-set method from it, HiGHS
   QP when that fails), HiGHS alone and warm-started OSQP alone, against
   ``scipy.optimize.minimize`` (SLSQP) on the identical scaled QP, started from the previous
   step's solution;
-* margins: the persistent HiGHS LP (cost and bounds changed between the ten LPs) against
-  ``scipy.optimize.linprog(method="highs")`` on the identical LPs.
+* margins: the default path (pool of LP facets, dual simplex, HiGHS for new structures)
+  against ``scipy.optimize.linprog(method="highs")`` on the identical LPs.
+
+The same with noise on the IGE wrench (``NOISE``, about what a stochastic policy's noisy
+accelerations give in the environments): the active sets then change on most steps.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from predyn.envs.contact.constraints import area_rows, balance_rows, length_scal
 
 GOAL_REPARTITION_US = 40.0
 GOAL_MARGINS_US = 300.0
+NOISE = np.array([30.0, 10.0, 40.0, 5.0, 10.0, 2.0])
+"""Standard deviation of the noise on the IGE wrench of the noisy runs, N and N m."""
 
 
 def kneeling_areas() -> list[ContactArea]:
@@ -129,7 +134,7 @@ def main() -> None:
     slsqp_us, slsqp_err = bench_repartition_slsqp(areas, com, traj[:200])
     print("re-partitioning, 4 areas, wrench_norm, 3000 steps of a smooth IGE trajectory")
     print(
-        f"  default (active-set search + HiGHS):    median {ours_us:8.1f} us/call "
+        f"  default (active sets + HiGHS):          median {ours_us:8.1f} us/call "
         f"(median {iters} solver iterations), goal <= {GOAL_REPARTITION_US:.0f} us"
     )
     print(
@@ -153,9 +158,19 @@ def main() -> None:
     fast_us = bench_margins(areas, com, traj[:300], "highs")
     slow_us = bench_margins(areas, com, traj[:30], "linprog")
     print("ten stability margins, 4 areas")
-    print(f"  persistent HiGHS: median {fast_us:8.1f} us/step, goal <= {GOAL_MARGINS_US:.0f} us")
+    print(f"  default: median {fast_us:8.1f} us/step, goal <= {GOAL_MARGINS_US:.0f} us")
     print(f"  scipy linprog (HiGHS) same LPs: median {slow_us:8.1f} us/step")
-    print(f"  ratio linprog / persistent: {slow_us / fast_us:6.1f}x")
+    print(f"  ratio linprog / default: {slow_us / fast_us:6.1f}x")
+    noisy = traj + np.random.default_rng(0).normal(size=traj.shape) * NOISE
+    noisy_us, noisy_iters = bench_repartition(areas, com, noisy)
+    noisy_highs_us, _ = bench_repartition(areas, com, noisy, shortcut=False)
+    print("noisy IGE trajectory (the active sets change on most steps)")
+    print(f"  re-partition default: median {noisy_us:8.1f} us/call")
+    print(f"  re-partition HiGHS QP only (+ KKT polish): median {noisy_highs_us:8.1f} us/call")
+    noisy_fast_us = bench_margins(areas, com, noisy[:1000], "highs")
+    noisy_slow_us = bench_margins(areas, com, noisy[:30], "linprog")
+    print(f"  margins default: median {noisy_fast_us:8.1f} us/step")
+    print(f"  margins scipy linprog: median {noisy_slow_us:8.1f} us/step")
 
 
 def bench_repartition_com(areas, com, wrenches) -> tuple[float, int]:

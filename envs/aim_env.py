@@ -107,7 +107,8 @@ MANUAL = """
     feasibility; ``zmp_outside``; ``none`` without support), ``aim_error_deg``,
     ``forbidden_contact``, ``tracking_lost``, ``unstable``.
 
-    **Episode.** Starts standing (or at the reference's first frame) with uniform noise of
+    **Episode.** Starts standing (or at the reference's first frame; with
+    ``reference_init="random"`` at a frame drawn over the task's duration) with uniform noise of
     ``reset_noise_rad`` on joint angles and velocities. Terminates when a body part that no
     task area belongs to touches the ground, when tracking is lost (a tracked point or the
     root more than 0.5 m from the reference) or when the physics diverges; truncation by
@@ -117,7 +118,8 @@ MANUAL = """
     **Arguments** (``gym.make`` keywords; a bad one raises ``InvalidEnvOption`` naming it):
     ``avatar`` (santos, santos_a, santos_c, sophia, a YAML path, an ``Avatar`` or a mapping),
     ``armor`` (pieces of configs/armor.yaml), ``stock_length_m``, ``rifle_model``, ``target``
-    (a point or ``{"low": ..., "high": ...}``), ``reference`` (.npz), ``reward_scales``,
+    (a point or ``{"low": ..., "high": ...}``), ``reference`` (.npz), ``reference_init``
+    (first or random), ``reward_scales``,
     ``control_frequency_hz`` (100), ``actuation`` (pd), ``reset_noise_rad``, ``record_path``
     (rerun ``.rrd`` per episode: bodies, sight line, contact areas, contact forces drawn at
     their NCM points; the margins go next to it in ``.margins.npz``), ``render_mode``

@@ -19,17 +19,28 @@ Per control step the base class
    (``qdd`` the mean acceleration over the control step), whose floating-base rows give the IGE
    wrench (about the mean area centre, a point on the ground);
 4. decides whether a feasible partition exists: first the ZMP test (an upward contact force
-   and the ZMP in the support polygon, necessary for horizontal areas, sec. 4.2), then the
-   wrench-norm QP; when one exists, re-partitions the IGE wrench by OSQP with the
-   dynamic-effort objective (sec. 9.3, 12.2), ``tau = tau_free - sum_i J_i^T w_i``, and
-   computes the ten stability margins (sec. 10.6.2). Without one, the least-violating
-   wrenches (or none, when the ZMP test fails) are reported with the violation, and every
-   margin is minus the violation;
+   and the ZMP in the support polygon, necessary for horizontal areas, sec. 4.2), then, while
+   the areas stay put, the ten stability margins (sec. 10.6.2: a partition exists exactly
+   when none is negative), else the wrench-norm QP; when one exists, re-partitions the IGE
+   wrench with the dynamic-effort objective (sec. 9.3, 12.2),
+   ``tau = tau_free - sum_i J_i^T w_i``, and reports the margins. Without one, the
+   least-violating wrenches (or none, when the ZMP test fails) are reported with the
+   violation, and every margin is minus the violation;
 5. evaluates ``_reward_terms()`` (raw), weights them by ``config.reward.scales`` and sums.
 
 MuJoCo's own contact forces drive the simulation; the re-partitioned wrenches are what the
 reward and ``info`` report: the effort the motion costs when the ground pushes back in a way
 that satisfies NCM, friction and torsion.
+
+Speed. The contact work of a step is exact and warm-started (see
+:mod:`predyn.envs.contact.repartition` and :mod:`predyn.envs.contact.margins`): the margins
+come from a pool of LP facets found in earlier steps (the noisy IGE wrench of a policy keeps
+returning to them) or a few dual simplex pivots, the QPs from the dual active-set method
+started at the last active set, and every answer is certified by its optimality conditions.
+An episode still starts cold (``reset`` clears the QPs' caches), so it is a function of its
+seed and actions. The default control frequency (100 Hz, five 2 ms physics steps) is the
+field's usual for imitation of human motion and is kept: faster control would not lower the
+contact work per simulated second, and a longer physics step would change the dynamics.
 """
 
 from __future__ import annotations
@@ -45,10 +56,9 @@ import mujoco
 import numpy as np
 from gymnasium import spaces, utils
 from numpy.typing import NDArray
-from scipy.spatial import ConvexHull
 
 from predyn.envs import rewards
-from predyn.envs.contact import ContactArea, clear_cache, repartition, stability_margins
+from predyn.envs.contact import ContactArea, clear_cache, margin_array, repartition
 from predyn.envs.env_config import (
     EnvConfig,
     InvalidEnvOption,
@@ -109,6 +119,48 @@ class ContactStep(NamedTuple):
     ige_about: FloatArray  # (6,) IGE wrench about ``about``
 
 
+_AREA_SHAPE_PROPERTIES = (
+    "constraint_matrix",
+    "cone_generators",
+    "shape_key",
+    "gyration_radius",
+    "max_vertex_distance",
+)
+"""Shape-only properties of the task's areas, computed once per environment."""
+
+
+def _support_polygon(areas: list[ContactArea]) -> tuple[FloatArray, FloatArray]:
+    """Outward unit normals and offsets of the edges of the areas' horizontal convex hull.
+
+    Andrew's monotone chain over the areas' corners (x, y); ``normals @ p <= offsets`` inside.
+    The areas are horizontal: ``e2 = e3 x e1`` is ``e1`` turned by 90 deg about z.
+    """
+    corners = np.array([a.vertices for a in areas])  # (n, m, 2) in the planes
+    centers = np.array([a.center[:2] for a in areas])  # (n, 2)
+    axes = np.array([a.e1[:2] for a in areas])  # (n, 2)
+    x = centers[:, 0:1] + corners[..., 0] * axes[:, 0:1] - corners[..., 1] * axes[:, 1:2]
+    y = centers[:, 1:2] + corners[..., 0] * axes[:, 1:2] + corners[..., 1] * axes[:, 0:1]
+    pts = sorted(zip(x.ravel().tolist(), y.ravel().tolist(), strict=True))
+
+    def half(seq: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        chain: list[tuple[float, float]] = []
+        for p in seq:
+            while len(chain) >= 2:
+                (ax, ay), (bx, by) = chain[-2], chain[-1]
+                if (bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax) > 1e-12:
+                    break
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    lower, upper = half(pts), half(pts[::-1])
+    hull = np.array(lower[:-1] + upper[:-1])  # counter-clockwise
+    edges = np.roll(hull, -1, axis=0) - hull
+    normals = np.column_stack([edges[:, 1], -edges[:, 0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals, np.einsum("ij,ij->i", normals, hull)
+
+
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     """Cross product of two 3-vectors (without ``numpy.cross``'s per-call overhead)."""
     return np.array(
@@ -162,10 +214,14 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self._episode_index = 0
         self._last_contact: ContactStep | None = None
         self._fixed_areas: dict[int, ContactArea] = {}
-        self._margin_key: tuple[int, ...] = ()
+        # The active areas of the last step, and what is derived from them alone (the point
+        # of the margins, the support polygon): recomputed only when an area changes. The
+        # tuple holds the areas, so their identities cannot be reused by new objects.
+        self._active_areas: tuple[ContactArea, ...] = ()
         self._margin_about = np.zeros(3)
-        self._hull_key: tuple[int, ...] = ()
         self._hull = (np.zeros((0, 2)), np.zeros(0))
+        self._area_spread_m = 0.0
+        self._areas_changed = True
         self._avatar_obs = self._avatar_features()
 
     # ----------------------------------------------------------------------------- setup
@@ -182,7 +238,19 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self.area_names: tuple[str, ...] = self.task.all_areas()
         self.area_sites = np.array([site(f"{a}_area") for a in self.area_names])
         self.area_bodies = m.site_bodyid[self.area_sites]
+        self._area_body = [int(b) for b in self.area_bodies]
         self.area_sizes = [tuple(2.0 * m.site_size[s, :2]) for s in self.area_sites]
+        # Each area's shape at the origin: touching areas are placed copies of it, which share
+        # its constraint rows, rays and shape key (computed here once).
+        self._area_shapes = [
+            ContactArea.rectangle(
+                (0.0, 0.0, 0.0), size, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0), GROUND_MU, name=name
+            )
+            for size, name in zip(self.area_sizes, self.area_names, strict=True)
+        ]
+        for shape in self._area_shapes:
+            for name in _AREA_SHAPE_PROPERTIES:
+                getattr(shape, name)
         self.ee_sites = np.array([site(s) for s in END_EFFECTOR_SITES])
         self.eye_site, self.rear_site, self.front_site = (
             site("cyclopean_eye"),
@@ -200,9 +268,13 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self.joint_upper = m.jnt_range[1:, 1].copy()
         self.body_weight_n = float(mujoco.mj_getTotalmass(m)) * GRAVITY_MPS2
         self._phase_index = {p: i for i, p in enumerate(self.task.phases)}
-        self._jacp = np.zeros((3, m.nv))
-        self._jacr = np.zeros((3, m.nv))
+        self._phase_areas = [
+            np.array([a in p.areas for a in self.area_names]) for p in self.task.phases
+        ]
+        """Which of ``area_names`` each phase of the schedule puts on the ground."""
         self._qacc = np.zeros(m.nv)
+        self._com_jac = np.zeros((3, m.nv))
+        self._bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
         self._tau_free = np.zeros(m.nv)
 
     def _setup_actuation(self) -> None:
@@ -313,7 +385,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
     @property
     def com_velocity(self) -> FloatArray:
         """Velocity of the centre of mass, world, m/s."""
-        jac = np.zeros((3, self.model.nv))
+        jac = self._com_jac
         mujoco.mj_jacSubtreeCom(self.model, self.data, jac, self.pelvis)
         return jac @ self.data.qvel
 
@@ -348,18 +420,17 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
     @property
     def scheduled_areas(self) -> NDArray[np.bool_]:
         """Which of ``area_names`` the schedule puts on the ground now."""
-        wanted = self.task.phases[self.phase].areas
-        return np.array([a in wanted for a in self.area_names])
+        return self._phase_areas[self.phase].copy()
 
     @property
     def area_heights(self) -> FloatArray:
         """Height of every task area's centre above the ground, m."""
-        return self.data.site_xpos[self.area_sites, 2].copy()
+        return self.data.site_xpos[self.area_sites, 2]
 
     @property
     def touching_areas(self) -> NDArray[np.bool_]:
         """Which task areas are on the ground (centre within ``contact_height_m``)."""
-        return self.area_heights <= self.config.contact_height_m
+        return self.data.site_xpos[self.area_sites, 2] <= self.config.contact_height_m
 
     def forbidden_contact(self) -> bool:
         """Whether a body part that may not touch the ground does."""
@@ -475,57 +546,44 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         An area on the ground is fixed there (seed tables 4.1-4.3): it is built from its site
         at touchdown and kept while its site stays within :data:`AREA_DRIFT_M` and
         :data:`AREA_TURN_COS` of that pose, so the contact solvers see the same areas from
-        step to step (and reuse their factorisations and optimal bases).
+        step to step (and reuse their factorisations and optimal bases). A new area is the
+        task's rectangle placed at the site (:meth:`ContactArea.placed`).
         """
         d = self.data
         kept: dict[int, ContactArea] = {}
         for i in np.flatnonzero(active).tolist():
-            s = self.area_sites[i]
-            frame = d.site_xmat[s].reshape(3, 3)
-            axis = frame[:, 0].copy()
-            axis[2] = 0.0
-            if axis @ axis < 1e-6:
-                axis = frame[:, 1].copy()
-                axis[2] = 0.0
-            axis /= math.sqrt(axis @ axis)
-            center = d.site_xpos[s]
+            s = int(self.area_sites[i])
+            frame = d.site_xmat[s].tolist()  # row-major 3 x 3: frame[:, 0] is (0, 3, 6)
+            ax, ay = frame[0], frame[3]
+            if ax * ax + ay * ay < 1e-6:
+                ax, ay = frame[1], frame[4]
+            norm = math.sqrt(ax * ax + ay * ay)
+            ax, ay = ax / norm, ay / norm
+            cx, cy, cz = d.site_xpos[s].tolist()
             area = self._fixed_areas.get(i)
-            if (
-                area is None
-                or float(np.sum((area.center - center) ** 2)) > AREA_DRIFT_M**2
-                or float(area.e1 @ axis) < AREA_TURN_COS
-            ):
-                area = ContactArea.rectangle(
-                    center.copy(),
-                    self.area_sizes[i],
-                    (0.0, 0.0, 1.0),
-                    axis,
-                    GROUND_MU,
-                    name=self.area_names[i],
-                )
+            if area is not None:
+                ox, oy, oz = area.center.tolist()
+                e1x, e1y = float(area.e1[0]), float(area.e1[1])
+                moved = (ox - cx) ** 2 + (oy - cy) ** 2 + (oz - cz) ** 2 > AREA_DRIFT_M**2
+                if moved or e1x * ax + e1y * ay < AREA_TURN_COS:
+                    area = None
+            if area is None:
+                area = self._area_shapes[i].placed((cx, cy, cz), (ax, ay, 0.0), (0.0, 0.0, 1.0))
             kept[i] = area
         self._fixed_areas = kept
-        return list(kept.values())
-
-    def _margin_point(self, areas: list[ContactArea]) -> FloatArray:
-        key = tuple(id(a) for a in areas)
-        if key != self._margin_key:
-            self._margin_key = key
-            self._margin_about = np.mean([a.center for a in areas], axis=0)
-        return self._margin_about
-
-    def _support_polygon(self, areas: list[ContactArea]) -> tuple[FloatArray, FloatArray]:
-        """Outward unit normals and offsets of the edges of the areas' horizontal hull."""
-        key = tuple(id(a) for a in areas)
-        if key != self._hull_key:
-            points = np.concatenate([a.world_vertices()[:, :2] for a in areas])
-            hull = points[ConvexHull(points).vertices]  # counter-clockwise
-            edges = np.roll(hull, -1, axis=0) - hull
-            normals = np.column_stack([edges[:, 1], -edges[:, 0]])
-            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-            self._hull = (normals, np.einsum("ij,ij->i", normals, hull))
-            self._hull_key = key
-        return self._hull
+        areas = list(kept.values())
+        self._areas_changed = len(areas) != len(self._active_areas) or any(
+            a is not b for a, b in zip(areas, self._active_areas, strict=True)
+        )
+        if self._areas_changed:
+            self._active_areas = tuple(areas)
+            centers = [a.center.tolist() for a in areas]
+            n = len(centers)
+            self._margin_about = np.array([sum(c[j] for c in centers) / n for j in range(3)])
+            self._hull = _support_polygon(areas)
+            heights = [c[2] for c in centers]
+            self._area_spread_m = max(heights) - min(heights)
+        return areas
 
     def _support_excess(
         self, areas: list[ContactArea], ige_about: FloatArray, about: FloatArray
@@ -539,15 +597,15 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         prove infeasibility. ``inf`` when the ground would have to pull, 0 when inside (or
         within :data:`ZMP_SLACK_M`, left to the QP).
         """
-        fz = -ige_about[2]
+        fz = -float(ige_about[2])
         if fz <= 0.0:
             return math.inf
-        zmp = np.array([about[0] + ige_about[4] / fz, about[1] - ige_about[3] / fz])
-        normals, offsets = self._support_polygon(areas)
-        outside = float(np.max(normals @ zmp - offsets))
+        zx = float(about[0]) + float(ige_about[4]) / fz
+        zy = float(about[1]) - float(ige_about[3]) / fz
+        normals, offsets = self._hull  # of these areas (set by _contact_areas)
+        outside = float((normals[:, 0] * zx + normals[:, 1] * zy - offsets).max())
         # Areas at different heights: friction forces there move the ZMP by up to mu dz.
-        heights = [a.center[2] for a in areas]
-        slack = ZMP_SLACK_M + GROUND_MU * (max(heights) - min(heights))
+        slack = ZMP_SLACK_M + GROUND_MU * self._area_spread_m
         return outside if outside > slack else 0.0
 
     def _unsupported(
@@ -615,37 +673,53 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             feasible = False
         else:
             areas = self._contact_areas(active)
-            jac = np.empty((len(areas), 6, N_JOINTS))
+            full = np.empty((len(areas), 6, m.nv))  # world Jacobians at the area centres
             for k, i in enumerate(np.flatnonzero(active).tolist()):
-                body = self.area_bodies[i]
-                mujoco.mj_jac(m, d, self._jacp, self._jacr, areas[k].center, body)
-                jac[k, :3] = self._jacp[:, 6:]
-                jac[k, 3:] = self._jacr[:, 6:]
+                mujoco.mj_jac(m, d, full[k, :3], full[k, 3:], areas[k].center, self._area_body[i])
+            jac = full[:, :, 6:]  # (n, 6, 49) actuated columns
             # Margins about a ground point (the mean area centre): moment margins do not
             # depend on it, and a force perturbation acting on the ground measures slipping.
-            about = self._margin_point(areas)
+            about = self._margin_about
             ige_about = ige.copy()
             ige_about[3:] += _cross(com - about, ige[:3])
-            # The wrench-norm QP (well conditioned, and solved by its cached active set while
-            # the areas stay put) decides whether a feasible partition exists; only then is
-            # the effort QP solved. Warm-started OSQP on the effort objective can stop with a
-            # balance residual above the feasibility tolerance near the edge of the feasible
-            # set: the wrench-norm partition (feasible, its effort an upper bound) is kept then.
             excess = self._support_excess(areas, ige_about, about)
             if excess > 0.0:
                 return self._unsupported(
                     ige, com, scheduled, touching, active, areas, about, ige_about, excess
                 )
-            result = repartition(ige_about, about, areas, "wrench_norm")
-            objective = "wrench_norm"
-            if result.feasible:
-                effort = repartition(ige_about, about, areas, tau_free=tau_free[6:], jacobians=jac)
-                if effort.feasible:
-                    result, objective = effort, "effort"
+            # Whether a feasible partition exists is decided by the margin LPs (exactly: every
+            # margin >= 0) while the areas stay put, their facets being cached, else by the
+            # wrench-norm QP (well conditioned, solved by its cached active set while the areas
+            # stay put). The effort QP is solved when a feasible partition exists. Near the
+            # edge of the feasible set it can end with a balance residual above the
+            # feasibility tolerance: the wrench-norm partition (feasible, its effort an upper
+            # bound) or its least-violating one is kept then.
+            lp_margins: FloatArray | None = None
+            result = None
+            if not self._areas_changed:
+                lp_margins = margin_array(ige_about, about, areas)
+                if lp_margins.min() >= 0.0:  # False with a NaN (no feasible value of a component)
+                    effort = repartition(
+                        ige_about, about, areas, tau_free=tau_free[6:], jacobians=jac
+                    )
+                    if effort.feasible:
+                        result, objective = effort, "effort"
+            if result is None:
+                result = repartition(ige_about, about, areas, "wrench_norm")
+                objective = "wrench_norm"
+                if result.feasible and (lp_margins is None or not lp_margins.min() >= 0.0):
+                    effort = repartition(
+                        ige_about, about, areas, tau_free=tau_free[6:], jacobians=jac
+                    )
+                    if effort.feasible:
+                        result, objective = effort, "effort"
             wrenches[active] = result.wrenches
-            tau = tau_free[6:] - np.einsum("kij,ki->j", jac, result.wrenches)
+            # tau = tau_free - sum_i J_i^T w_i
+            tau = tau_free[6:] - result.wrenches.ravel() @ jac.reshape(-1, N_JOINTS)
             if result.feasible:
-                margins = stability_margins(ige_about, about, areas).as_array()
+                margins = (
+                    margin_array(ige_about, about, areas) if lp_margins is None else lp_margins
+                )
                 margins[np.isnan(margins)] = -np.inf  # no value of that component is feasible
             else:
                 # No feasible partition: every margin is minus the distance to feasibility.
@@ -720,9 +794,13 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self._write_recording()
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        start = 0
         if self.reference is not None:
-            d.qpos[:] = self._ref_qpos[0]
-            d.qvel[:] = self._ref_qvel[0]
+            if self.config.reference_init == "random":
+                motion_steps = int(round(self.task.duration_s / self.config.control_dt))
+                start = int(self.np_random.integers(0, motion_steps))
+            d.qpos[:] = self._ref_qpos[start]
+            d.qvel[:] = self._ref_qvel[start]
         else:
             d.qpos[:] = self.initial_qpos()
         noise = self.config.reset_noise_rad
@@ -735,10 +813,10 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             self.target = self.config.target.sample(self.np_random)
         else:
             self.target = np.asarray(self._default_target(), dtype=float)
-        self.time_s = 0.0
-        self.step_count = 0
+        self.time_s = start * self.config.control_dt
+        self.step_count = start
         mujoco.mj_forward(m, d)
-        self._warnings = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._warnings = int(d.warning[self._bad_qacc].number)
         self._episode = []
         self._fixed_areas = {}
         # The re-partition QPs are warm-started from the last solve in the process; starting
@@ -764,10 +842,11 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             mujoco.mj_step1(m, d)
         self.time_s += self.config.control_dt
         self.step_count += 1
-        unstable = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > self._warnings
+        warnings = int(d.warning[self._bad_qacc].number)
+        unstable = warnings > self._warnings
         contact_start = time.perf_counter()
         if unstable:
-            self._warnings = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+            self._warnings = warnings
             self._last_contact = self._empty_contact()
         else:
             self._last_contact = self._contact_analysis(qvel_before)

@@ -28,6 +28,10 @@ DEFAULT_CONTROL_FREQUENCY_HZ = 100.0
 """Policy decisions per second by default (5 physics steps of 2 ms each)."""
 HOLD_S = 0.5
 """Time the episode goes on after the task's duration, holding the final posture, s."""
+REFERENCE_INITS: tuple[str, ...] = ("first", "random")
+"""``first``: episodes start at the reference's first frame; ``random``: at a frame drawn
+uniformly over the task's duration (reference-state initialisation)."""
+ReferenceInit = Literal["first", "random"]
 ACTUATIONS: tuple[str, ...] = ("pd", "torque")
 """``pd``: position servos with the model's torque limits as force limits; ``torque``: motors."""
 Actuation = Literal["pd", "torque"]
@@ -119,6 +123,8 @@ class EnvConfig:
     """Target distribution; ``None``: the reference's target, else the task's default."""
     reference: str | None = None
     """Reference trajectory (``.npz``, :mod:`predyn.envs.reference`); ``None``: no imitation."""
+    reference_init: ReferenceInit = "first"
+    """Where an episode starts on the reference: one of :data:`REFERENCE_INITS`."""
     control_frequency_hz: float = DEFAULT_CONTROL_FREQUENCY_HZ
     """Policy decisions per second; ``1 / (frequency * 2 ms)`` physics steps per decision."""
     actuation: Actuation = "pd"
@@ -163,6 +169,8 @@ OPTIONS: dict[str, str] = {
     "rifle_model": "'m4' or 'm16'",
     "target": "(x, y, z) in m, or {'low': (x, y, z), 'high': (x, y, z)} for a uniform box",
     "reference": "path of a reference .npz file (predyn.envs.reference)",
+    "reference_init": f"one of {REFERENCE_INITS}: start at the reference's first frame or at a "
+    "random frame of the task's duration",
     "reward_scales": f"mapping of term name to weight; terms: {', '.join(REWARD_TERMS)}",
     "control_frequency_hz": "a divisor of 500 Hz between 10 and 500 (e.g. 50, 100, 125, 250)",
     "actuation": f"one of {ACTUATIONS}",
@@ -315,6 +323,11 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
         if not Path(reference).exists():
             raise InvalidEnvOption(f"reference: file {reference} does not exist")
         reference = str(reference)
+    reference_init = options.get("reference_init", "first")
+    if reference_init not in REFERENCE_INITS:
+        raise InvalidEnvOption(
+            f"reference_init: {reference_init!r} is not allowed; use one of {REFERENCE_INITS}"
+        )
     actuation = options.get("actuation", "pd")
     if actuation not in ACTUATIONS:
         raise InvalidEnvOption(f"actuation: {actuation!r} is not allowed; use one of {ACTUATIONS}")
@@ -330,6 +343,7 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
         rifle=_rifle(options.get("rifle_model"), options.get("stock_length_m"), attachment),
         target=_target(options.get("target")),
         reference=reference,
+        reference_init=reference_init,
         control_frequency_hz=frequency,
         actuation=actuation,
         reset_noise_rad=float(noise),

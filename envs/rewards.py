@@ -88,16 +88,24 @@ def aim_error(
     line and with the eye-to-front-sight line (both 0 only when eye, sights and target are in
     line, sec. 5.9).
     """
-    sight = _unit(front_sight - rear_sight)
-    to_target = _unit(target - eye)
-    to_front = _unit(front_sight - eye)
+    ex, ey, ez = np.asarray(eye, dtype=float).tolist()
+    rx, ry, rz = np.asarray(rear_sight, dtype=float).tolist()
+    fx, fy, fz = np.asarray(front_sight, dtype=float).tolist()
+    tx, ty, tz = np.asarray(target, dtype=float).tolist()
+    sight = _unit((fx - rx, fy - ry, fz - rz))
+    to_target = _unit((tx - ex, ty - ey, tz - ez))
+    to_front = _unit((fx - ex, fy - ey, fz - ez))
     return max(_angle(sight, to_target), _angle(to_front, to_target))
 
 
 def contact_share(scheduled: Sequence[bool], touching: Sequence[bool]) -> float:
     """Share of the areas the schedule puts on the ground that are touching it (1 if none)."""
-    wanted = [t for s, t in zip(scheduled, touching, strict=True) if s]
-    return 1.0 if not wanted else sum(wanted) / len(wanted)
+    wanted = np.asarray(scheduled, dtype=bool)
+    down = np.asarray(touching, dtype=bool)
+    if wanted.shape != down.shape:
+        raise ValueError(f"scheduled and touching differ in length: {wanted.shape}, {down.shape}")
+    n = int(np.count_nonzero(wanted))
+    return 1.0 if n == 0 else int(np.count_nonzero(wanted & down)) / n
 
 
 def normalised_margins(
@@ -111,20 +119,24 @@ def normalised_margins(
     moment of the body weight over 5 % of the stature. ``inf`` (unbounded) clips to ``clip``;
     ``nan`` (no feasible value at all) to ``-clip``.
     """
-    scaled = np.array(margins, dtype=float)
-    scaled[[0, 1, 2, 3, 8, 9]] /= body_weight_n * length_m
-    scaled[[4, 5, 6, 7]] /= body_weight_n
-    scaled = np.where(np.isnan(scaled), -clip, np.clip(scaled, -clip, clip))
-    return float(scaled[:4].min()), float(scaled[4:].min())
+    moment = 1.0 / (body_weight_n * length_m)
+    force = 1.0 / body_weight_n
+    factors = (moment, moment, moment, moment, force, force, force, force, moment, moment)
+    values = [
+        -clip if math.isnan(v) else min(max(v * f, -clip), clip)
+        for v, f in zip(np.asarray(margins, dtype=float).tolist(), factors, strict=True)
+    ]
+    return min(values[:4]), min(values[4:])
 
 
-def _unit(v: FloatArray) -> FloatArray:
-    n = math.sqrt(float(v @ v))
-    return v / n if n > 1e-12 else np.zeros(3)
+def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return (v[0] / n, v[1] / n, v[2] / n) if n > 1e-12 else (0.0, 0.0, 0.0)
 
 
-def _angle(a: FloatArray, b: FloatArray) -> float:
+def _angle(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
     cx = a[1] * b[2] - a[2] * b[1]
     cy = a[2] * b[0] - a[0] * b[2]
     cz = a[0] * b[1] - a[1] * b[0]
-    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), float(a @ b))
+    dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), dot)

@@ -90,6 +90,7 @@ AIM_SITES = (
 )
 """Sites the final-frame aiming constraints use."""
 THROUGHOUT_SITES = (
+    "rifle_handguard",
     "rifle_rear_sight",
     "rifle_front_sight",
     "left_grasp",
@@ -97,6 +98,9 @@ THROUGHOUT_SITES = (
     "cyclopean_eye",
 )
 """Sites of the hand and head constraints that hold at every node (tables 5.4, 5.5)."""
+HAND_ON_RIFLE_M = 0.05
+"""Throughout the motion the left grasp stays this close to the handguard, m: both hands carry
+the rifle (without it the optimiser swings the left arm free, palm up, for balance)."""
 LOOK_FORWARD_MAX_SIN = 0.7
 """Looking forward: the gaze at most asin(0.7) = 44 deg above or below the horizon."""
 ZMP_MIN_NORMAL_SHARE = 0.05
@@ -129,7 +133,7 @@ class SolverConfig:
     """Time nodes; ``None`` takes the task's."""
     n_control: int | None = None
     """Control points per coordinate; ``None`` takes the task's."""
-    max_iter: int = 1500
+    max_iter: int = 3000
     tol: float = 1e-6
     """IPOPT's tolerance on the (scaled) optimality error."""
     acceptable_tol: float = 1e-3
@@ -610,15 +614,26 @@ class PredictiveProblem:
         ]
 
     def _hands_and_head_constraints(self, k: int) -> list[Constraint]:
-        """Left palm almost up and across the rifle, head upright looking forward, at node k."""
+        """The rows of tables 5.4-5.5 that hold throughout the motion, at node ``k``.
+
+        Left hand on the handguard, its palm almost up and across the rifle; head upright and
+        looking forward.
+        """
         pose = self.poses[k]
         rear, _ = pose["rifle_rear_sight"]
         front, _ = pose["rifle_front_sight"]
         d = (front - rear) / self.human.rifle.spec.sight_radius
-        _, hand_rot = pose["left_grasp"]
+        grasp, hand_rot = pose["left_grasp"]
+        guard, _ = pose["rifle_handguard"]
         _, palm_rot = pose["left_palm_area"]
         _, head_rot = pose["cyclopean_eye"]
         return [
+            Constraint(
+                f"left hand on the handguard, node {k}",
+                ca.sumsqr(grasp - guard),
+                np.array([0.0]),
+                np.array([HAND_ON_RIFLE_M**2]),
+            ),
             Constraint(
                 f"left palm almost up, node {k}", -palm_rot[2, 2], np.array([0.5]), np.array([1.0])
             ),

@@ -7,7 +7,7 @@ from predyn.envs.contact.feasibility import (
     check_feasibility,
     support_region,
 )
-from predyn.envs.contact.margins import StabilityMargins, stability_margins
+from predyn.envs.contact.margins import StabilityMargins, margin_array, stability_margins
 from predyn.envs.contact.ncm import (
     FrictionCheck,
     InfeasibleContact,
@@ -50,6 +50,7 @@ __all__ = [
     "check_feasibility",
     "clear_cache",
     "friction_constraint",
+    "margin_array",
     "ncm_constraint",
     "ncm_point",
     "repartition",

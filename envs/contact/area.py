@@ -290,6 +290,83 @@ class ContactArea:
         return mat
 
     @cached_property
+    def cone_generators(self) -> np.ndarray:
+        """Extreme rays of the cone ``constraint_matrix @ w_local >= 0``, unit ``F3``, (g, 6).
+
+        The three groups of rows of :attr:`constraint_matrix` bound ``(M1, M2) / F3`` to the
+        polygon (the NCM point ``(-M2 / F3, M1 / F3)`` inside it), ``(F1, F2) / F3`` to the
+        regular ``K``-gon of the friction pyramid (vertices at radius ``mu``, angles
+        ``(2k + 1) pi / K``) and ``M3 / F3`` to ``[-r, r]``, ``r = torsion_mu R``. The cone's
+        section ``F3 = 1`` is the product of those three polygons, so its extreme rays are the
+        combinations of their vertices: ``m * K * 2`` local wrenches
+        ``(f1, f2, 1, E_2, -E_1, +-r)``; every wrench the constraints allow is a non-negative
+        combination of them (the vertex form of the NCM constraint, eq. 7.7.16, with the
+        friction pyramid, eq. 7.8.1, and the torsion bound, eq. 7.8.8).
+        """
+        faces = self.friction_faces
+        angles = (2.0 * np.arange(faces) + 1.0) * np.pi / faces
+        friction = self.mu * np.column_stack([np.cos(angles), np.sin(angles)])  # (K, 2)
+        torsion = self.torsion_mu * self.max_vertex_distance * np.array([1.0, -1.0])
+        m = len(self.vertices)
+        rays = np.empty((m, faces, 2, 6))
+        rays[..., 0] = friction[None, :, None, 0]
+        rays[..., 1] = friction[None, :, None, 1]
+        rays[..., 2] = 1.0
+        rays[..., 3] = self.vertices[:, None, None, 1]
+        rays[..., 4] = -self.vertices[:, None, None, 0]
+        rays[..., 5] = torsion[None, None, :]
+        out = rays.reshape(-1, 6)
+        out.setflags(write=False)
+        return out
+
+    def placed(
+        self,
+        center: Sequence[float] | np.ndarray,
+        e1: Sequence[float] | np.ndarray,
+        e3: Sequence[float] | np.ndarray,
+    ) -> ContactArea:
+        """The same polygon and coefficients in another pose: centre ``center``, axes ``e1, e3``.
+
+        The shape-dependent properties computed so far (constraint rows, generators, shape
+        key...) are shared with the new area instead of being recomputed, so moving an area
+        costs microseconds. ``e1`` and ``e3`` must be orthonormal (within
+        :data:`UNIT_TOLERANCE`); ``e2 = e3 x e1``.
+        """
+        c = np.array(center, dtype=float).reshape(3)
+        a = np.array(e1, dtype=float).reshape(3)
+        n = np.array(e3, dtype=float).reshape(3)
+        ax, ay, az = a.tolist()
+        nx, ny, nz = n.tolist()
+        if not (
+            abs(ax * ax + ay * ay + az * az - 1.0) <= UNIT_TOLERANCE
+            and abs(nx * nx + ny * ny + nz * nz - 1.0) <= UNIT_TOLERANCE
+            and abs(ax * nx + ay * ny + az * nz) <= UNIT_TOLERANCE
+            and np.all(np.isfinite(c))
+        ):
+            raise InvalidContactArea(
+                f"placed() needs a finite centre and orthonormal e1, e3; got {center!r}, "
+                f"{e1!r}, {e3!r}"
+            )
+        e2 = np.array([ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax])
+        for arr in (c, a, e2, n):
+            arr.setflags(write=False)
+        area = ContactArea(
+            vertices=self.vertices,
+            center=c,
+            e1=a,
+            e2=e2,
+            e3=n,
+            mu=self.mu,
+            torsion_mu=self.torsion_mu,
+            name=self.name,
+            friction_faces=self.friction_faces,
+        )
+        area.__dict__.update(
+            {name: value for name, value in self.__dict__.items() if name in _SHAPE_PROPERTIES}
+        )
+        return area
+
+    @cached_property
     def shape_key(self) -> tuple[object, ...]:
         """Hashable key of everything but the pose: polygon, coefficients, pyramid faces."""
         return (
@@ -321,6 +398,21 @@ class ContactArea:
     def contains(self, point_in_plane: np.ndarray, tol: float = 0.0) -> bool:
         """Whether a plane point (centre-relative, (2,)) is inside the polygon (within tol)."""
         return bool(np.all(self.edge_normals @ point_in_plane - self.edge_offsets >= -tol))
+
+
+_SHAPE_PROPERTIES: frozenset[str] = frozenset(
+    (
+        "edge_normals",
+        "edge_offsets",
+        "area",
+        "max_vertex_distance",
+        "gyration_radius",
+        "constraint_matrix",
+        "cone_generators",
+        "shape_key",
+    )
+)
+"""Cached properties of :class:`ContactArea` that depend on the shape only, not the pose."""
 
 
 def _polygon_centroid(vertices: np.ndarray) -> np.ndarray:

@@ -15,21 +15,28 @@ the linear torsion bound (eq. 7.8.8) are inequalities; the objective is one of
   centre to the CoM, plus the wrench-norm moment term and a small regulariser).
 
 One persistent problem is cached per structure (the objective, the ordered shapes of the
-areas and ``nv``). The last optimal active set is tried first: its KKT system gives the
-solution as an affine map of the IGE wrench, and when that point satisfies the KKT
-conditions it is the exact optimum (``status == "ACTIVE_SET"``). Otherwise primal-dual
-active-set iterations from that set (Hintermueller, Ito and Kunisch 2002) usually find the new
-optimal set in a few KKT solves, certified the same way. Only when they fail is the QP solved
-by HiGHS (an active-set QP method, persistent per structure), whose active set is then
-polished to the exact KKT point (``status == "POLISHED"``); HiGHS also proves infeasibility.
-Warm-started OSQP, in rounds each followed by the same polish, is the fallback when HiGHS is
-not installed or stops at its iteration limit.
+areas and ``nv``). When its matrices are unchanged the last optimal active set is tried
+first: its KKT system gives the solution as an affine map of the IGE wrench, and when that
+point satisfies the KKT conditions it is the exact optimum (``status == "ACTIVE_SET"``).
+Otherwise (and always for ``"effort"``, whose Hessian moves with the posture) the dual
+active-set method of Goldfarb and Idnani (1983), in range-space form from the last optimal
+active set (:class:`_RangeSpace`), finds the new optimal set, which is then certified by the
+full KKT system; where it stops early (rounding: ``P`` is ill-conditioned), primal-dual
+active-set iterations (Hintermueller, Ito and Kunisch 2002) go on from where it stopped.
+Only when they fail is the QP solved by HiGHS (an active-set QP method, persistent per
+structure), whose active set is then polished to the exact KKT point
+(``status == "POLISHED"``); HiGHS also proves infeasibility, unless the least-violation QP's
+multipliers already separate the balance from the areas' cones (a Farkas certificate, see
+:func:`_separates`). Warm-started OSQP, in rounds each followed by the same polish, is the
+fallback when HiGHS is not installed or stops at its iteration limit.
 
 When no feasible re-partition exists, a second QP that is always feasible is solved: the
 balance equality gets a slack ``s`` and ``|dF|^2 + |dM_about / L|^2`` of that slack is
 minimised (plus a tiny multiple of the wrench norm for uniqueness) under the same area
-constraints. The result then carries that
-least-violating solution, ``feasible=False`` and the size of the slack as ``violation``. A
+constraints, ``L`` the length scale of the areas as they are (the largest distance of a centre
+from their mean, at least 0.1 m), so the violation depends on the call's arguments only. The
+result then carries that least-violating solution, ``feasible=False`` and the size of the
+slack as ``violation``. A
 two-stage scheme is used rather than one penalised QP so that a feasible problem is solved
 exactly (a finite penalty would trade balance against the objective).
 
@@ -51,6 +58,7 @@ from typing import Literal, NamedTuple, cast
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.linalg import lapack
 
 from predyn.envs.contact.area import ContactArea
 from predyn.envs.contact.constraints import (
@@ -76,8 +84,9 @@ SLACK_WRENCH_WEIGHT = 1e-6
 FEASIBILITY_TOLERANCE = 1e-5
 """Relative balance residual (to the IGE force scale) under which a solution is feasible."""
 ACTIVE_SET_SHORTCUT = True
-"""Reuse the last optimal active set when it is still optimal (P and A unchanged: same area
-objects, not ``"effort"``); the answer is then the QP's exact KKT solution, no OSQP call."""
+"""Use the active-set methods (the last optimal active set when P and A are unchanged, the
+dual active-set method from it otherwise) before HiGHS; every answer is the QP's exact KKT
+solution, certified. False: HiGHS (or OSQP) and the polish only, the plain path."""
 USE_HIGHS = True
 """Solve the main and least-violation QPs with HiGHS when the active-set shortcut fails
 (OSQP otherwise, and when no HiGHS bindings are installed)."""
@@ -127,9 +136,10 @@ class Repartition(NamedTuple):
     objective: str
     """The objective minimised."""
     status: str
-    """How the returned solution was found: ``"ACTIVE_SET"`` (certified KKT point of a
-    guessed active set), ``"POLISHED"`` (certified KKT point of a solver's active set), else
-    the HiGHS (``"HIGHS_..."``) or OSQP status of the QP whose solution is returned."""
+    """How the returned solution was found: ``"ACTIVE_SET"`` (certified KKT point of an active
+    set found by the active-set methods), ``"POLISHED"`` (certified KKT point of HiGHS's or
+    OSQP's active set), else the HiGHS (``"HIGHS_..."``) or OSQP status of the QP whose
+    solution is returned."""
     iterations: int
     """Solver iterations of that QP (HiGHS QP or OSQP ADMM; 0 for ``"ACTIVE_SET"``)."""
 
@@ -163,6 +173,7 @@ class _Structure:
         self.lower = np.zeros(m)
         self.upper = np.full(m, np.inf)
         self.weights = self._wrench_weights()  # (nx,) diagonal of the wrench-norm term
+        self.weight_sum = float(np.sum(self.weights))
         self.p_mask = self._hessian_mask()
         self.p_dense = np.diag(self.weights)
         self.p_csc, self.p_flat = _csc_with_pattern(np.triu(self.p_dense), self.p_mask)
@@ -182,6 +193,21 @@ class _Structure:
         self.highs_stale = False
         self.active_set: _ActiveSetMap | None = None
         self.last_com = np.full(3, np.nan)
+        self.length_now = self.length
+        self.factor: _RangeSpace | None = None  # of (P, q, A) as they are now
+        # The rays of the areas' cones (ContactArea.cone_generators) in scaled variables.
+        self.local_rays = [np.asarray(a.cone_generators) / self.scale[:6] for a in areas]
+        self.rays = np.zeros((6, sum(len(g) for g in self.local_rays)))
+        self.horizontal = False  # every area on a horizontal plane, e3 = +z
+        self.slack_active = _NO_ROWS  # last optimal active set of the least-violation QP
+        self.reached = _NO_ROWS  # area rows the last dual active-set run ended with
+        self.last_active = _NO_ROWS  # the last optimal active set (of any solver)
+
+    def range_space(self) -> _RangeSpace:
+        """The range-space data of the current ``(P, q, A)`` (computed on first use)."""
+        if self.factor is None:
+            self.factor = _RangeSpace(self.p_dense, self.q, self.a_dense)
+        return self.factor
 
     def _wrench_weights(self) -> np.ndarray:
         w = np.empty(self.nx)
@@ -210,6 +236,16 @@ class _Structure:
             self.centers[i] = area.center
             self.rotations_t[i] = area.rotation.T
         fill_balance(self.a_dense[:6], areas, self.ref, self.length)
+        self.horizontal = all(abs(float(a.e3[2]) - 1.0) <= 1e-12 for a in areas)
+        start = 0
+        for i, local in enumerate(self.local_rays):  # the cones' rays in balance units
+            stop = start + len(local)
+            self.rays[:, start:stop] = self.a_dense[:6, 6 * i : 6 * i + 6] @ local.T
+            start = stop
+        # The length scale of the areas as they are now (the structure's own, fixed at its
+        # creation, only scales its variables): it weighs moments in the violation, which
+        # is then a function of the call's arguments alone.
+        self.length_now = length_scale(self.centers, self.centers.mean(axis=0))
         self.last_areas = tuple(areas)
         return True
 
@@ -283,16 +319,17 @@ def _objective_terms(
             p[mom, mom] = COM_MOMENT_WEIGHT * np.diag(struct.weights[mom])
         return True
     assert tau_free is not None and jacobians is not None
-    # G = [J_i^T T_i D] (nv, 6n), T_i = blockdiag(R_i, R_i), D = diag(1,1,1,L,L,L).
-    jt = np.empty((struct.nv, struct.nx))
-    for i in range(struct.n):
-        rot = struct.rotations[i]
-        jt[:, 6 * i : 6 * i + 3] = jacobians[i, :3].T @ rot
-        jt[:, 6 * i + 3 : 6 * i + 6] = struct.length * (jacobians[i, 3:].T @ rot)
-    gtg = jt.T @ jt
-    reg = EFFORT_REGULARIZATION * max(float(np.trace(gtg)), 1e-12) / float(np.sum(struct.weights))
-    p[:] = gtg + reg * np.diag(struct.weights)
-    struct.q[:] = -(jt.T @ tau_free) / force_scale
+    # G = [J_i^T T_i D] (nv, 6n), T_i = blockdiag(R_i, R_i), D = diag(1,1,1,L,L,L); built as
+    # its transpose: rows (i, linear / angular, axis of R_i).
+    n = struct.n
+    gt = np.matmul(struct.rotations_t[:, None], jacobians.reshape(n, 2, 3, -1))  # (n, 2, 3, nv)
+    gt[:, 1] *= struct.length
+    gt = gt.reshape(struct.nx, -1)  # (6n, nv)
+    gtg = gt @ gt.T
+    reg = EFFORT_REGULARIZATION * max(float(np.trace(gtg)), 1e-12) / struct.weight_sum
+    p[:] = gtg
+    p.flat[:: struct.nx + 1] += reg * struct.weights
+    np.multiply(gt @ tau_free, -1.0 / force_scale, out=struct.q)
     return True
 
 
@@ -361,6 +398,8 @@ def repartition(
     a_changed = struct.set_areas(areas)
     force_scale = max(math.sqrt(fx * fx + fy * fy + fz * fz), 1e-3)
     p_changed = _objective_terms(struct, force_scale, com_v, tau_v, jac_v, a_changed)
+    if a_changed or p_changed:
+        struct.factor = None
     # IGE moment moved to the structure's reference point: M_ref = M + (about - ref) x F.
     rx, ry, rz = struct.ref_list
     dx, dy, dz = ax - rx, ay - ry, az - rz
@@ -377,25 +416,33 @@ def repartition(
     struct.lower[:6] = rhs
     struct.upper[:6] = rhs
     rhs_v = struct.lower[:6]
+    offset = np.array([rx - ax, ry - ay, rz - az]) / struct.length
+    moment_scale = struct.length / struct.length_now
     x = None
+    proven: tuple[np.ndarray, float] | None = None  # certified least violation > tolerance
     last = struct.active_set
-    if ACTIVE_SET_SHORTCUT and last is not None:
-        shortcut: _ActiveSetMap | None = last
-        if a_changed or p_changed:
-            # Same active set, new matrices (areas moved, or the effort Hessian changed).
-            shortcut = _ActiveSetMap.build(struct, last.active)
-            struct.active_set = shortcut
-        x = shortcut.solve(rhs_v) if shortcut is not None else None
+    if ACTIVE_SET_SHORTCUT:
+        if last is not None and not (a_changed or p_changed):
+            x = last.solve(rhs_v)  # same matrices: the last map, if still optimal
+        if x is None:
+            # The dual active-set method from the last active set (or from the balance rows
+            # alone), its answer certified by the full KKT system; primal-dual active-set
+            # updates where it stops.
+            found, x = _dual_active_set(struct, struct.last_active, rhs_v)
+            if found is not None:
+                struct.active_set = found
+                struct.last_active = found.active
+        if x is None:
+            # No certified optimum: the least-violation QP's balance multipliers, when they
+            # separate the balance right-hand side from every ray of the areas' cones (a
+            # Farkas certificate), prove that no feasible partition exists; otherwise HiGHS
+            # decides.
+            slack = _least_violation_exact(struct, offset, moment_scale)
+            if slack is not None and _separates(struct, slack[1], rhs_v):
+                slack_violation = _violation(struct, slack[0], offset, moment_scale, force_scale)
+                if slack_violation > FEASIBILITY_TOLERANCE * force_scale:
+                    proven = (slack[0], slack_violation)
     used_shortcut = x is not None
-    if x is None and ACTIVE_SET_SHORTCUT and struct.active_set is not None:
-        # The last active set is no longer optimal: a few primal-dual active-set updates
-        # usually reach the new one (certified by the KKT conditions, else HiGHS decides).
-        found, x = _active_set_search(
-            struct.p_dense, struct.q, struct.a_dense, struct.active_set, rhs_v
-        )
-        if found is not None:
-            struct.active_set = found
-            used_shortcut = True
     exact = used_shortcut
     solver = struct.solver
     status_name = ""
@@ -403,6 +450,8 @@ def repartition(
         status_val, iterations = 1, 0
         struct.solver_stale = struct.solver_stale or a_changed or p_changed
         struct.highs_stale = struct.highs_stale or a_changed or p_changed
+    elif proven is not None:
+        status_val, iterations, x = 3, 0, proven[0][: struct.nx]
     else:
         status_val = 0
         if HIGHS is not None and USE_HIGHS:
@@ -423,13 +472,13 @@ def repartition(
     else:
         status = status_name or _status_name(status_val)
     if not feasible:
-        offset = np.array([rx - ax, ry - ay, rz - az]) / struct.length
-        x_full, status, iterations = _least_violation(struct, offset)
+        if proven is not None:
+            x_full, status, violation = proven[0], "ACTIVE_SET", proven[1]
+        else:
+            x_full, status, iterations = _least_violation(struct, offset, moment_scale)
+            violation = _violation(struct, x_full, offset, moment_scale, force_scale)
         x = x_full[: struct.nx]
         scaled_res = struct.balance @ x - struct.lower[:6]
-        moved = scaled_res.copy()
-        moved[3:] += _cross(offset, scaled_res[:3])
-        violation = force_scale * float(np.sqrt(moved @ moved))
         feasible = violation <= FEASIBILITY_TOLERANCE * force_scale
         if solver is not None:
             solver.warm_start(x)
@@ -445,7 +494,7 @@ def repartition(
         feasible=bool(feasible),
         violation=0.0 if feasible else violation,
         residual=np.concatenate([res_f, res_m]),
-        length_scale=struct.length,
+        length_scale=struct.length_now,
         objective=objective,
         status=status,
         iterations=iterations,
@@ -453,6 +502,15 @@ def repartition(
 
 
 _SOLVED = (1, 2)
+_NO_ROWS = np.zeros(0, dtype=np.intp)
+_BALANCE_ROWS = np.arange(6)
+_EYE6 = np.eye(6)
+_dgesv = lapack.dgesv
+_dpotrf = lapack.dpotrf
+_dtrtrs = lapack.dtrtrs
+_EYE = np.eye(256)
+DUAL_ACTIVE_SET_STEPS = 200
+"""Largest number of added rows (and partial steps) of the dual active-set method."""
 _MAX_ITER = osqp.SolverStatus.OSQP_MAX_ITER_REACHED.value
 _STATUS_NAMES = {member.value: member.name for member in osqp.SolverStatus}
 
@@ -504,11 +562,15 @@ def _solve_osqp(struct: _Structure, changed: bool) -> tuple[int, np.ndarray, int
     status_val, x, iterations, polished = _solve_polished(struct, solver, rhs)
     struct.active_set = polished
     if polished is not None:
+        struct.last_active = polished.active
+    if polished is not None:
         exact_x = polished.solve(rhs)
         assert exact_x is not None
         return 1, exact_x, iterations, True
     if status_val == 1:
         struct.active_set = _ActiveSetMap.from_dual(struct, solver.last_y)
+        if struct.active_set is not None:
+            struct.last_active = struct.active_set.active
     return status_val, x, iterations, False
 
 
@@ -544,6 +606,8 @@ def _solve_highs(struct: _Structure, changed: bool) -> tuple[int, np.ndarray, in
         return (3 if name == "HIGHS_INFEASIBLE" else 0), np.zeros(struct.nx), iterations, name
     candidate, exact = qp.polish(struct.p_dense, struct.q, struct.a_dense, x, rhs)
     struct.active_set = candidate  # may be optimal at the next right-hand side if not now
+    if candidate is not None:
+        struct.last_active = candidate.active
     if exact is not None:
         return 1, exact, iterations, "POLISHED"
     return 1, x, iterations, name
@@ -783,12 +847,12 @@ class _ActiveSetMap:
         active: np.ndarray,
         solution: np.ndarray,
         multipliers: np.ndarray,
-        inactive: np.ndarray,
+        area_rows: np.ndarray,
     ) -> None:
         self.active = active  # (n_active,) indices of the active area rows
         self.solution = solution  # (nx, 7): X and x_0
         self.multipliers = multipliers  # (6 + n_active, 7): N and nu_0 (balance rows first)
-        self.inactive = inactive  # (n_inactive, nx)
+        self.area_rows = area_rows  # (k, nx) every area row (the active ones are 0 at x)
 
     @classmethod
     def from_dual(cls, struct: _Structure, y: np.ndarray) -> _ActiveSetMap | None:
@@ -811,33 +875,24 @@ class _ActiveSetMap:
         ``p`` (nx, nx), ``q`` (nx,), ``a`` (6 + k, nx); ``active`` indexes ``a[6:]``. The
         KKT residual is checked, so an inaccurate solve returns None, never a wrong map.
         """
-        rows = np.concatenate([np.arange(6), 6 + active])
-        a_act = a[rows]  # (r, nx)
-        nx, k = a.shape[1], len(rows)
+        nx, k = a.shape[1], 6 + len(active)
         if k > nx:
             return None
+        a_act = a[np.concatenate((_BALANCE_ROWS, active + 6))]  # (k, nx)
         kkt = np.zeros((nx + k, nx + k))
         kkt[:nx, :nx] = p
         kkt[:nx, nx:] = a_act.T
         kkt[nx:, :nx] = a_act
         rhs = np.zeros((nx + k, 7))
-        rhs[nx : nx + 6, :6] = np.eye(6)
+        rhs[nx : nx + 6, :6] = _EYE6
         rhs[:nx, 6] = -q
-        try:
-            sol = np.linalg.solve(kkt, rhs)
-        except np.linalg.LinAlgError:
+        _, _, sol, info = _dgesv(kkt, rhs)
+        if info != 0:
             return None
-        scale = 1.0 + float(np.max(np.abs(rhs)))
-        if not np.all(np.isfinite(sol)) or np.max(np.abs(kkt @ sol - rhs)) > 1e-9 * scale:
+        scale = 1.0 + max(1.0, float(np.abs(q).max()))
+        if not float(np.abs(kkt @ sol - rhs).max()) <= 1e-9 * scale:  # also catches NaN
             return None
-        inactive = np.ones(len(a) - 6, dtype=bool)
-        inactive[active] = False
-        return cls(
-            active,
-            np.ascontiguousarray(sol[:nx]),
-            np.ascontiguousarray(sol[nx:]),
-            np.ascontiguousarray(a[6:][inactive]),
-        )
+        return cls(active, sol[:nx], sol[nx:], a[6:])
 
     def evaluate(self, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """KKT point ``x`` (nx,) and multipliers ``nu`` (6 + n_active,) for ``rhs`` (6,)."""
@@ -848,13 +903,265 @@ class _ActiveSetMap:
     def solve(self, rhs: np.ndarray) -> np.ndarray | None:
         """The exact QP solution for ``rhs`` (6,) if this active set is optimal there."""
         x = self.solution[:, :6] @ rhs + self.solution[:, 6]
-        if len(self.inactive) and np.min(self.inactive @ x) < -self.TOLERANCE:
+        if float((self.area_rows @ x).min()) < -self.TOLERANCE:
             return None
         if len(self.active):
             nu = self.multipliers[:, :6] @ rhs + self.multipliers[:, 6]
             if np.max(nu[6:]) > self.TOLERANCE * (1.0 + float(np.max(np.abs(nu)))):
                 return None
         return x
+
+
+class _RangeSpace:
+    """Range-space data of ``min 1/2 x^T P x + q^T x``, ``a[:6] x = rhs``, ``a[6:] x >= 0``.
+
+    With ``P`` positive definite, stationarity ``P x + q = A_W^T lam`` over the active rows
+    ``W`` (the six balance rows and some area rows, ``lam >= 0`` on the latter) gives
+    ``x = P^-1 (A_W^T lam - q)`` and row values ``A x = (A P^-1 A_W^T) lam - A P^-1 q``, so
+    with ``P^-1 [A^T q]`` and ``A P^-1 [A^T q]`` computed once per ``(P, q, A)`` every change of
+    ``W`` is a small update of the inverse of ``S_W = A_W P^-1 A_W^T``.
+    """
+
+    def __init__(self, p: np.ndarray, q: np.ndarray, a: np.ndarray) -> None:
+        m, nx = a.shape
+        self.m = m
+        self.nx = nx
+        self.blocked = False  # the last dual_active_set stopped on a row it could not add
+        columns = np.empty((m + 1, nx))
+        columns[:m] = a
+        columns[m] = q
+        chol, info = _dpotrf(p, lower=1)  # P = L L^T
+        self.ok = info == 0
+        if self.ok:
+            half, info = _dtrtrs(chol, columns.T, lower=1)  # L^-1 [A^T q] (nx, m + 1)
+            self.ok = info == 0
+            self.gram = (half.T @ half)[:m]  # (m, m + 1): A P^-1 A^T, then A P^-1 q
+            diagonal = np.diagonal(self.gram)
+            self.ok = bool(np.all(diagonal > 0.0))
+            self.row_scale = 1.0 / np.sqrt(np.maximum(diagonal, 1e-300))  # (m,)
+            scaled = self.gram * self.row_scale[:, None]
+            scaled[:, :m] *= self.row_scale[None, :]
+            self.scaled_gram = scaled  # D gram D, and D A P^-1 q
+
+    def dual_active_set(self, start: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Optimal active area rows by the dual active-set method, and whether it converged.
+
+        Goldfarb and Idnani (1983) in range-space form: from the rows ``start`` (indices into
+        ``a[6:]``), minus those whose multiplier is negative, which keeps the multipliers dual
+        feasible, the most violated row is added while the multipliers of the active rows
+        move along the direction that keeps those rows at zero; a row whose multiplier
+        reaches zero first is dropped (a partial step). The dual objective increases at every
+        step, so the method ends at the optimum. It stops early (False, with the rows reached,
+        a good start for other methods) when the balance cannot be met or rounding breaks a
+        Schur complement (the range space squares the conditioning of ``P``), and after
+        ``DUAL_ACTIVE_SET_STEPS`` steps. The caller certifies the answer with the full KKT
+        system.
+        """
+        self.blocked = False
+        if not self.ok:
+            return start, False
+        m = self.m
+        # Rows scaled to unit P^-1-norm (a positive scaling of a row changes neither its
+        # constraint nor the active sets): S_W then has a unit diagonal, which keeps its
+        # inverse accurate when P's eigenvalues spread widely.
+        gram, unit = self.scaled_gram, self.row_scale
+        g = gram[:, m]
+        target = g.copy()  # b + A P^-1 q, b = [rhs; 0]: S_W lam = target_W (scaled rows)
+        target[:6] += rhs * unit[:6]
+        tol_rows = _ActiveSetMap.TOLERANCE * unit[6:]  # primal tolerance per scaled area row
+        tol = _ActiveSetMap.TOLERANCE
+        # Working arrays, used up to the number r of active rows: the inverse of S_W, the
+        # columns gram[:, W], the rows W (balance rows first) and their multipliers.
+        cap = self.nx + 1
+        inverse = np.zeros((cap, cap))
+        columns = np.zeros((m, cap), order="F")
+        rows = np.zeros(cap, dtype=np.intp)
+        lam = np.zeros(cap)
+        r = 6 + len(start)
+        rows[:6] = _BALANCE_ROWS
+        rows[6:r] = start + 6
+        columns[:, :r] = gram[:, rows[:r]]
+        first = _inverse(columns[rows[:r], :r]) if r <= self.nx else None
+        if first is None:
+            r = 6
+            first = _inverse(gram[:6, :6])
+            if first is None:
+                return start, False
+            columns[:, :6] = gram[:, :6]
+        inverse[:r, :r] = first
+        lam[:r] = first @ target[rows[:r]]
+
+        def active() -> np.ndarray:
+            return np.sort(rows[6:r] - 6)
+
+        def drop(k: int) -> bool:
+            """Remove active row k (an area row); the last one takes its place."""
+            nonlocal r
+            last = r - 1
+            pivot = float(inverse[k, k])
+            rows[k] = rows[last]
+            lam[k] = lam[last]
+            columns[:, k] = columns[:, last]
+            if pivot > 1e-12 * float(np.abs(inverse[:r, :r]).max()):
+                inverse[:r, :r] -= np.outer(inverse[:r, k], inverse[k, :r] / pivot)
+                inverse[k, :r] = inverse[last, :r]
+                inverse[:r, k] = inverse[:r, last]
+                r = last
+                return True
+            r = last
+            fresh = _inverse(columns[rows[:r], :r])
+            if fresh is None:
+                return False
+            inverse[:r, :r] = fresh
+            return True
+
+        while r > 6:  # drop the rows of negative multipliers, the most negative first
+            values = lam[6:r].tolist()
+            k = min(range(len(values)), key=values.__getitem__)
+            if values[k] >= -tol * (1.0 + float(np.abs(lam[:r]).max())):
+                break
+            if not drop(6 + k):
+                return active(), False
+            lam[:r] = inverse[:r, :r] @ target[rows[:r]]
+        for _ in range(DUAL_ACTIVE_SET_STEPS):
+            values_area = columns[6:, :r] @ lam[:r] - g[6:]  # (k,) area rows at the point
+            values_area[rows[6:r] - 6] = np.inf
+            excess = values_area + tol_rows
+            t = int(excess.argmin())
+            if excess[t] >= 0.0:
+                return active(), True
+            violation = float(values_area[t])
+            t += 6
+            step_total = 0.0  # multiplier of the row being added
+            while True:
+                column = columns[t, :r]  # gram[W, t]
+                direction = inverse[:r, :r] @ column
+                diagonal = float(gram[t, t])
+                z = diagonal - float(column @ direction)  # > 0 unless t depends on W
+                scale = 1e-8 * (1.0 + abs(diagonal))
+                if z <= scale:
+                    # A Schur complement of a positive semidefinite matrix: a negative one is
+                    # rounding in the updated inverse; refresh it before concluding.
+                    fresh = _inverse(columns[rows[:r], :r])
+                    if fresh is None:
+                        return active(), False
+                    inverse[:r, :r] = fresh
+                    lam[:r] = fresh @ (target[rows[:r]] - column * step_total)
+                    violation = float(column @ lam[:r]) + diagonal * step_total - float(g[t])
+                    direction = fresh @ column
+                    z = diagonal - float(column @ direction)
+                # With nx active rows every other row depends on them.
+                full = -violation / z if z > scale and r < self.nx else math.inf
+                partial, k = math.inf, -1
+                if r > 6:
+                    d = direction[6:].tolist()
+                    threshold = 1e-12 * (1.0 + max(map(abs, d)))
+                    for i, (li, di) in enumerate(zip(lam[6:r].tolist(), d, strict=True)):
+                        if di > threshold and li / di < partial:
+                            partial, k = li / di, 6 + i
+                if full == partial == math.inf:
+                    self.blocked = True  # t depends on rows that must stay: likely infeasible
+                    return active(), False
+                if full <= partial:
+                    scaled = direction / z
+                    lam[:r] -= full * direction
+                    lam[r] = step_total + full
+                    inverse[:r, :r] += np.outer(direction, scaled)
+                    inverse[:r, r] = -scaled
+                    inverse[r, :r] = -scaled
+                    inverse[r, r] = 1.0 / z
+                    rows[r] = t
+                    columns[:, r] = gram[:, t]
+                    r += 1
+                    break
+                lam[:r] -= partial * direction
+                step_total += partial
+                violation += partial * z
+                if not drop(k):
+                    return active(), False
+        return active(), False
+
+
+def _inverse(mat: np.ndarray) -> np.ndarray | None:
+    """Inverse of a small square matrix by LAPACK, or None if singular."""
+    _, _, inv, info = _dgesv(mat, _EYE[: len(mat), : len(mat)])
+    return inv if info == 0 else None
+
+
+def _kkt_point(
+    p: np.ndarray, q: np.ndarray, a: np.ndarray, active: np.ndarray, rhs: np.ndarray
+) -> np.ndarray | None:
+    """The QP's exact optimum if ``active`` is its optimal active set, else None.
+
+    The KKT system of the active rows is solved for this ``rhs`` alone (LU) and certified as in
+    :meth:`_ActiveSetMap.for_problem` and :meth:`_ActiveSetMap.solve`: its residual, the area
+    rows ``>= 0`` and the active rows' multipliers ``<= 0``.
+    """
+    nx, k = a.shape[1], 6 + len(active)
+    if k > nx:
+        return None
+    a_act = a[np.concatenate((_BALANCE_ROWS, active + 6))]  # (k, nx)
+    kkt = np.zeros((nx + k, nx + k))
+    kkt[:nx, :nx] = p
+    kkt[:nx, nx:] = a_act.T
+    kkt[nx:, :nx] = a_act
+    b = np.zeros(nx + k)
+    b[:nx] = -q
+    b[nx : nx + 6] = rhs
+    _, _, sol, info = _dgesv(kkt, b)
+    if info != 0:
+        return None
+    scale = 1.0 + max(1.0, float(np.abs(b).max()))
+    if not float(np.abs(kkt @ sol - b).max()) <= 1e-9 * scale:  # also catches NaN
+        return None
+    x, nu = sol[:nx], sol[nx:]
+    tol = _ActiveSetMap.TOLERANCE
+    if float((a[6:] @ x).min()) < -tol:
+        return None
+    if len(active) and float(nu[6:].max()) > tol * (1.0 + float(np.abs(nu).max())):
+        return None
+    return x
+
+
+def _dual_active_set(
+    struct: _Structure, start: np.ndarray, rhs: np.ndarray
+) -> tuple[_ActiveSetMap | None, np.ndarray | None]:
+    """Map and exact solution of the structure's QP by the dual active-set method.
+
+    It starts from the rows ``start``; its answer is certified by the full KKT system (for
+    ``"effort"`` without a map: only the point, ``(None, x)``). Where that fails, primal-dual
+    active-set updates go on from the rows it reached (``(None, None)`` if they fail too, or
+    when the method stopped on a row it could not add, the sign of an infeasible balance).
+    """
+    space = struct.range_space()
+    active, converged = space.dual_active_set(start, rhs)
+    struct.reached = active
+    if space.blocked:
+        return None, None  # most likely infeasible: the caller tries to prove it
+    if converged and struct.objective == "effort":
+        # P changes with every call: no map is worth keeping, only the active set.
+        x = _kkt_point(struct.p_dense, struct.q, struct.a_dense, active, rhs)
+        if x is not None:
+            struct.active_set = None
+            struct.last_active = active
+            return None, x
+    found = _ActiveSetMap.build(struct, active)
+    x = found.solve(rhs) if converged and found is not None else None
+    if x is None and len(start):
+        # Rounding (P is ill-conditioned) led the warm start astray: start from the balance
+        # rows alone.
+        cold, cold_converged = space.dual_active_set(start[:0], rhs)
+        cold_map = _ActiveSetMap.build(struct, cold)
+        if cold_map is not None:
+            found = cold_map
+            x = found.solve(rhs) if cold_converged else None
+    if found is None:
+        found = _ActiveSetMap.build(struct, start)
+        if found is None:
+            return None, None
+    if x is not None:
+        return found, x
+    return _active_set_search(struct.p_dense, struct.q, struct.a_dense, found, rhs)
 
 
 def _active_set_search(
@@ -918,14 +1225,27 @@ def _active_set_search(
     return None, None
 
 
-def _least_violation(struct: _Structure, offset: np.ndarray) -> tuple[np.ndarray, str, int]:
-    """Always-feasible QP: balance with slack ``s``, minimise ``|T s|^2 + eta |w|^2_W``.
+def _violation(
+    struct: _Structure,
+    x_full: np.ndarray,
+    offset: np.ndarray,
+    moment_scale: float,
+    force_scale: float,
+) -> float:
+    """``sqrt(|dF|^2 + |dM_about / L|^2)`` (N) of the balance residual of ``x_full[:nx]``."""
+    scaled_res = struct.balance @ x_full[: struct.nx] - struct.lower[:6]
+    moved = scaled_res.copy()
+    moved[3:] += _cross(offset, scaled_res[:3])
+    moved[3:] *= moment_scale
+    return force_scale * float(np.sqrt(moved @ moved))
 
-    Variables ``(x, s)`` with ``A_bal x + s = rhs`` and the same area rows ``G x >= 0``. ``s``
-    is the scaled residual about the structure's reference point; ``T`` moves it to the
-    caller's point (``offset = (ref - about) / L``), so the minimised quantity is
-    ``(|dF|^2 + |dM_about / L|^2) / F_s^2``. The wrench term (weight ``SLACK_WRENCH_WEIGHT``)
-    only makes the minimiser unique.
+
+def _least_violation_problem(
+    struct: _Structure, offset: np.ndarray, moment_scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The least-violation QP (see :func:`_least_violation`).
+
+    ``P`` (nx + 6, nx + 6), ``A`` (m, nx + 6) and their sparsity patterns.
     """
     nx = struct.nx
     a_full = np.hstack([struct.a_dense, np.zeros((struct.m, 6))])
@@ -933,6 +1253,7 @@ def _least_violation(struct: _Structure, offset: np.ndarray) -> tuple[np.ndarray
     transform = np.eye(6)
     ox, oy, oz = offset
     transform[3:, :3] = [[0.0, -oz, oy], [oz, 0.0, -ox], [-oy, ox, 0.0]]  # [offset]x
+    transform[3:] *= moment_scale
     p_dense = np.zeros((nx + 6, nx + 6))
     p_dense[:nx, :nx] = np.diag(SLACK_WRENCH_WEIGHT * struct.weights)
     p_dense[nx:, nx:] = transform.T @ transform
@@ -942,6 +1263,73 @@ def _least_violation(struct: _Structure, offset: np.ndarray) -> tuple[np.ndarray
     mask[:6, nx:] = np.eye(6, dtype=bool)
     p_mask = np.eye(nx + 6, dtype=bool)
     p_mask[nx:, nx:] = True
+    return p_dense, a_full, mask, p_mask
+
+
+def _least_violation_exact(
+    struct: _Structure, offset: np.ndarray, moment_scale: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The least-violation QP's certified optimum by the dual active-set method, or None.
+
+    Warm-started from where the main QP's method stopped, else from the last optimum; returns
+    the solution (nx + 6,) and the balance rows' multipliers (6,).
+    """
+    p_dense, a_full, _, _ = _least_violation_problem(struct, offset, moment_scale)
+    q = np.zeros(struct.nx + 6)
+    rhs = struct.lower[:6]
+    space = _RangeSpace(p_dense, q, a_full)
+    # From the rows where the main QP stopped (near the least violation), else the last one.
+    active, converged = space.dual_active_set(struct.reached, rhs)
+    if not converged:
+        active, converged = space.dual_active_set(struct.slack_active, rhs)
+    if not converged:
+        return None
+    found = _ActiveSetMap.for_problem(p_dense, q, a_full, active)
+    x = found.solve(rhs) if found is not None else None
+    if found is None or x is None:
+        return None
+    struct.slack_active = active
+    return x, found.multipliers[:6, :6] @ rhs + found.multipliers[:6, 6]
+
+
+def _separates(struct: _Structure, y: np.ndarray, rhs: np.ndarray) -> bool:
+    """Whether ``y`` (6,) proves the balance ``sum_j mu_j g_j = rhs``, ``mu >= 0``, infeasible.
+
+    ``g_j`` are the rays of the areas' cones, each with a unit normal force. Every feasible
+    ``mu`` gives ``y . rhs >= min_j (y . g_j) sum_j mu_j``; on horizontal areas ``sum_j mu_j``
+    is the (scaled) vertical force ``rhs[2]``, so ``y . rhs`` below that bound (by a clear
+    margin) is a proof (Farkas' lemma, with the slack the least-violation QP's small wrench
+    weight leaves in its multipliers). Areas on other planes get no proof (False).
+    """
+    if not struct.horizontal:
+        return False
+    along = y @ struct.rays  # (N,)
+    total = max(float(rhs[2]), 0.0)  # sum of the rays' weights of any feasible partition
+    clear = 1e-6 * float(np.abs(y).max()) * (1.0 + float(np.abs(rhs).max()))
+    target = float(y @ rhs)
+    if target < min(float(along.min()), 0.0) * total - clear:
+        return True
+    return -target < min(-float(along.max()), 0.0) * total - clear
+
+
+def _least_violation(
+    struct: _Structure, offset: np.ndarray, moment_scale: float
+) -> tuple[np.ndarray, str, int]:
+    """Always-feasible QP: balance with slack ``s``, minimise ``|T s|^2 + eta |w|^2_W``.
+
+    Variables ``(x, s)`` with ``A_bal x + s = rhs`` and the same area rows ``G x >= 0``. ``s``
+    is the scaled residual about the structure's reference point (moments divided by the
+    structure's ``L_s``); ``T`` moves it to the caller's point (``offset = (ref - about) /
+    L_s``) and rescales moments by ``moment_scale = L_s / L`` (``L`` the areas' current length
+    scale), so the minimised quantity is ``(|dF|^2 + |dM_about / L|^2) / F_s^2``. The wrench
+    term (weight ``SLACK_WRENCH_WEIGHT``) only makes the minimiser unique.
+    """
+    nx = struct.nx
+    if ACTIVE_SET_SHORTCUT:
+        certified = _least_violation_exact(struct, offset, moment_scale)
+        if certified is not None:
+            return certified[0], "ACTIVE_SET", 0
+    p_dense, a_full, mask, p_mask = _least_violation_problem(struct, offset, moment_scale)
     if HIGHS is not None and USE_HIGHS:
         q = np.zeros(nx + 6)
         if struct.slack_qp is None:

@@ -52,10 +52,10 @@ class TaskSpec:
     default_target: tuple[float, float, float] = (10.0, 0.0, 1.4)
     """Target in the world, m; the avatar starts facing +x."""
     hands_and_head_throughout: bool = False
-    """At every node, not only the last: left palm almost upward and the left hand across the
-    rifle, head upright and looking forward (the "throughout the motion" rows of tables 5.4
-    and 5.5). From a standing start (rifle in the right hand, left arm down) they begin when
-    the first contact phase ends."""
+    """At every node, not only the last: the left hand on the handguard (both hands carry the
+    rifle), its palm almost upward and across the rifle, head upright and looking forward (the
+    "throughout the motion" rows of tables 5.4 and 5.5). From a standing start (rifle in the
+    right hand, left arm down) they begin when the first contact phase ends."""
     collisions: tuple[tuple[str, str], ...] = ()
     """Pairs of collision groups kept apart at every node (seed appendix A; the group names are
     those of :mod:`predyn.optim.collision`, e.g. ``("left_leg", "right_leg")``)."""

@@ -139,3 +139,48 @@ def test_non_coplanar_margins_match_linprog_and_bisection():
         outside[comp] += sign * value * (1 + 1e-4)
         assert check_feasibility(inside, com, areas).feasible
         assert not check_feasibility(outside, com, areas).feasible
+
+
+def test_facet_pool_matches_linprog_along_a_noisy_trajectory():
+    """A noisy IGE wrench (as a stochastic policy's accelerations give) moves the optimal
+    bases on most steps: the pool of facets, the dual simplex pivots and HiGHS must still give
+    the from-scratch answer at every step, also after the areas move."""
+    rng = np.random.default_rng(7)
+    about = np.array([0.25, 0.0, 0.0])
+    base = np.array([20.0, -15.0, -700.0, 10.0, -25.0, 4.0])
+    for shift in (0.0, 0.004):
+        areas = [
+            ContactArea.rectangle(a.center + [shift, 0, 0], (0.25, 0.1), mu=a.mu)
+            for a in _areas()[:2]
+        ] + _areas()[2:]
+        for _ in range(60):
+            ige = base + rng.normal(size=6) * [40, 30, 60, 30, 30, 5]
+            fast = stability_margins(ige, about, areas).as_array()
+            ref = stability_margins(ige, about, areas, backend="linprog").as_array()
+            np.testing.assert_allclose(fast, ref, rtol=1e-6, atol=1e-6)
+
+
+def test_infeasible_lines_are_nan_as_in_linprog():
+    """When no value of a component makes the wrench feasible the margin is nan; the dual
+    simplex proves it (a Farkas row) without HiGHS, and must agree with linprog."""
+    areas = _areas()
+    about = np.array([0.25, 0.0, 0.0])
+    rng = np.random.default_rng(9)
+    stability_margins(np.array([20.0, -15.0, -700.0, 10.0, -25.0, 4.0]), about, areas)
+    seen_nan = 0
+    for _ in range(40):
+        ige = np.array([20.0, -15.0, -700.0, 10.0, -25.0, 4.0]) + rng.normal(size=6) * [
+            300,
+            300,
+            100,
+            300,
+            300,
+            100,
+        ]
+        fast = stability_margins(ige, about, areas).as_array()
+        ref = stability_margins(ige, about, areas, backend="linprog").as_array()
+        assert np.array_equal(np.isnan(fast), np.isnan(ref))
+        ok = ~np.isnan(ref)
+        np.testing.assert_allclose(fast[ok], ref[ok], rtol=1e-6, atol=1e-6)
+        seen_nan += int(np.isnan(ref).any())
+    assert seen_nan > 0

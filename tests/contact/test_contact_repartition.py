@@ -230,3 +230,67 @@ def test_active_set_shortcut_agrees_with_osqp_along_a_trajectory(monkeypatch):
         assert a.feasible and b.feasible
         np.testing.assert_allclose(a.wrenches, b.wrenches, atol=2e-2)
         np.testing.assert_allclose(a.residual, 0.0, atol=1e-3)
+
+
+def test_dual_active_set_method_agrees_with_highs_on_noisy_effort_problems(monkeypatch):
+    """The effort QP changes every step (its Hessian with the posture): the dual active-set
+    method from the last active set must reach HiGHS's optimum (objective value; the
+    wrenches only to the regulariser's weak hold on them) and feasibility verdict."""
+    rp = importlib.import_module("predyn.envs.contact.repartition")
+    rng = np.random.default_rng(11)
+    areas = _stance()
+    com = np.array([0.3, 0.0, 0.8])
+    base_jac = rng.normal(size=(len(areas), 6, 12))
+    problems = []
+    for _ in range(40):
+        jac = base_jac + 0.05 * rng.normal(size=base_jac.shape)
+        tau_free = rng.normal(size=12) * 20
+        ige = np.array([15.0, -10.0, -80 * G, 12.0, -20.0, 3.0]) + rng.normal(size=6) * 20
+        problems.append((ige, tau_free, jac))
+    fast = [repartition(i, com, areas, tau_free=t, jacobians=j) for i, t, j in problems]
+    assert sum(r.status == "ACTIVE_SET" for r in fast) > len(problems) // 2
+    monkeypatch.setattr(rp, "ACTIVE_SET_SHORTCUT", False)
+    clear_cache()
+    plain = [repartition(i, com, areas, tau_free=t, jacobians=j) for i, t, j in problems]
+    for (ige, tau_free, jac), a, b in zip(problems, fast, plain, strict=True):
+        assert a.feasible == b.feasible
+        ea, eb = _effort(tau_free, jac, a.wrenches), _effort(tau_free, jac, b.wrenches)
+        assert ea == pytest.approx(eb, rel=1e-5)
+        np.testing.assert_allclose(_total(areas, a.wrenches, com), -ige, atol=1e-3)
+
+
+def test_infeasible_answers_equal_the_plain_path(monkeypatch):
+    """Proven infeasible by the least-violation QP's multipliers (Farkas) instead of HiGHS:
+    the same least-violating wrenches and violation as the plain path."""
+    rp = importlib.import_module("predyn.envs.contact.repartition")
+    areas = _stance(3)
+    com = np.array([0.2, 0.0, 1.0])
+    rng = np.random.default_rng(5)
+    cases = [np.array([0.0, 0.0, -700.0, 0.0, 900.0, 0.0])]
+    cases += [np.array([300.0, 0.0, -700.0, 0.0, 300.0, 0.0]) + rng.normal(size=6) * 30]
+    cases += [np.array([0.0, 0.0, 100.0, 0.0, 0.0, 0.0])]
+    fast = [repartition(c, com, areas) for c in cases]
+    monkeypatch.setattr(rp, "ACTIVE_SET_SHORTCUT", False)
+    clear_cache()
+    plain = [repartition(c, com, areas) for c in cases]
+    for a, b in zip(fast, plain, strict=True):
+        assert not a.feasible and not b.feasible
+        assert a.violation == pytest.approx(b.violation, rel=1e-6)
+        scale = np.abs(b.wrenches).max() + 1.0
+        np.testing.assert_allclose(a.wrenches, b.wrenches, atol=1e-5 * scale)
+
+
+def test_violation_does_not_depend_on_the_cache_history():
+    """The least violation weighs moments by the areas' length scale as they are, not as they
+    were when the cached problem was built."""
+    com = np.array([0.2, 0.0, 1.0])
+    ige = np.array([0.0, 0.0, -700.0, 0.0, 900.0, 0.0])
+    far = [ContactArea.rectangle((x, 0.3 * x, 0.0), (0.25, 0.1)) for x in (0.0, 1.0)]
+    near = [ContactArea.rectangle((x, 0.3 * x, 0.0), (0.25, 0.1)) for x in (0.0, 0.3)]
+    clear_cache()
+    repartition(ige, com, far)  # the cached structure gets the far areas' length scale
+    warm = repartition(ige, com, near)
+    clear_cache()
+    cold = repartition(ige, com, near)
+    assert warm.violation == pytest.approx(cold.violation, rel=1e-9)
+    assert warm.length_scale == pytest.approx(cold.length_scale)
