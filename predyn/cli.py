@@ -5,6 +5,9 @@ Subcommands:
   model     write the MJCF of an avatar with its rifle and summarise it
   solve     predict a motion by optimisation (aim, kneel)
   demo      build the default avatar, write its MJCF, pictures and a rerun recording
+  dataset   solve a grid or random sample of targets into a reference dataset (predyn.rl)
+  train     train a PPO policy that imitates solver references (predyn.rl)
+  eval      compare a trained policy with the solver on held-out targets (predyn.rl)
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from predyn.envs.human.avatar import (
     load_avatar,
 )
 from predyn.envs.human.rifle import RIFLES, InvalidRifle, Rifle
+from predyn.rl.cli import add_subcommands as add_rl_subcommands
 
 
 def _add_avatar_arguments(parser: argparse.ArgumentParser) -> None:
@@ -138,16 +142,24 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         from predyn.optim.predict import predict
         from predyn.optim.problem import SolverConfig
 
-        print("predicting aim while standing with the solver (a few minutes)")
+        task = args.solve_task
+        words = {"kneel": "kneeling then aiming", "aim": "aiming while standing"}[task]
+        print(f"predicting {words} with the solver (minutes; IPOPT reports every 10 iterations)")
         result = predict(
-            "aim", HumanModel(avatar, rifle), None, SolverConfig(), out / "aim", progress=print
+            task,
+            HumanModel(avatar, rifle),
+            None,
+            SolverConfig(print_level=5),
+            out / task,
+            progress=print,
         )
         report = result.report
         print(
-            f"  natural point of aim {report['npoa_angle_deg']:.1f} deg, aim error "
-            f"{report['aim_error_deg']:.2g} deg, effort {report['effort']:.0f} N^2 m^2 s"
+            f"  {report['solver_status']}: natural point of aim {report['npoa_angle_deg']:.1f} "
+            f"deg, aim error {report['aim_error_deg']:.2g} deg, effort {report['effort']:.0f} "
+            "N^2 m^2 s"
         )
-        outputs |= {f"aim {label}": path for label, path in result.paths.items()}
+        outputs |= {f"{task} {label}": path for label, path in result.paths.items()}
     print(f"done in {time.perf_counter() - start:.1f} s; results in {out.resolve()}:")
     for label, path in outputs.items():
         print(f"  {label:<18} {path}")
@@ -256,12 +268,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--contact",
-        choices=("ncm",),
+        choices=("ncm", "zmp"),
         default="ncm",
-        help="contact model: ncm (wrenches as variables)",
+        help="contact model: ncm (wrenches as variables under NCM, friction and torsion; the "
+        "default) or zmp (the legacy ZMP constraint with uniform partitioning, sec. 4.6)",
     )
     p.add_argument("--mu", type=float, default=0.8, help="ground friction coefficient")
-    p.add_argument("--max-iter", type=int, default=1500, help="IPOPT iteration limit")
+    p.add_argument("--max-iter", type=int, default=3000, help="IPOPT iteration limit")
     p.add_argument("--quiet", action="store_true", help="no IPOPT iteration log")
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/solve", help="output folder")
@@ -278,9 +291,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-solve",
         action="store_true",
-        help="skip the solver run (aim while standing), pictures only",
+        help="skip the solver run, pictures only",
+    )
+    p.add_argument(
+        "--solve-task",
+        choices=("kneel", "aim"),
+        default="kneel",
+        help="the motion the demo predicts (default: kneel then aim, about ten minutes)",
     )
     p.set_defaults(func=_cmd_demo)
+    add_rl_subcommands(sub)
     return parser
 
 

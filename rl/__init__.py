@@ -1,1 +1,14 @@
-"""Policies (PPO) that imitate the solver's references and generalise them."""
+"""Policies (PPO) that imitate the solver's references and generalise them.
+
+- :mod:`predyn.rl.dataset`: reference datasets (the solver over a grid or a random sample of
+  targets and avatars, warm-started from neighbours, resumable, locally or on Ray);
+- :mod:`predyn.rl.config`: the typed training configuration and its YAML overrides;
+- :mod:`predyn.rl.scenarios`: the training environments (references drawn per reset, hidden
+  reference, task clock, joint tracking) and the PD-inverted reference actions;
+- :mod:`predyn.rl.train`: PPO with behaviour-cloning warm start, checkpoints, TensorBoard logs;
+- :mod:`predyn.rl.evaluate`: a policy against the solver on held-out targets;
+- :mod:`predyn.rl.cli`: the ``dataset``, ``train`` and ``eval`` subcommands of ``predyn``.
+
+Trained policies are in ``policies/`` (``aim.zip`` with ``aim.json``: how it was trained and
+its evaluation).
+"""

@@ -1,0 +1,19 @@
+# Kneel and aim. The kneel solver does not converge yet: its last iterates are imitated for
+# development (include_unconverged), so a policy trained here imitates an unconverged motion.
+task: kneel
+control_frequency_hz: 50
+include_unconverged: true
+reference_state_init: true
+reward_scales:
+  effort: -1.0e-6
+  discomfort: -1.0e-6
+  ncm_violation: -0.05
+  alive: 1.0
+total_timesteps: 300000
+ppo:
+  learning_rate: 3.0e-4
+  n_steps: 1024
+  batch_size: 256
+  log_std_init: -2.5
+bc:
+  episodes: 20

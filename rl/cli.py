@@ -1,0 +1,272 @@
+"""The ``dataset``, ``train`` and ``eval`` subcommands of the ``predyn`` tool.
+
+:func:`add_subcommands` adds them to the tool's parser; each command function returns the
+exit code: 0 on success, 2 on bad input (with a message naming the option and what is
+allowed), 3 when a dataset finished without any converged solve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from predyn.envs.tasks import TASKS
+
+TRAINABLE_TASKS = tuple(TASKS)
+DATASET_TASKS = ("aim", "kneel")
+"""Tasks with a solver (prone has none yet)."""
+BOX_HALF_SIZE_M = (2.0, 3.0, 0.3)
+"""Default half size of the target box around a task's default target (x, y, z), m."""
+
+
+def _error(command: str, err: Exception) -> int:
+    print(f"predyn {command}: error: {err}", file=sys.stderr)
+    return 2
+
+
+def _positive_int(value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed; use a whole number >= 1")
+    return number
+
+
+def _setting(value: str) -> tuple[str, Any]:
+    key, sep, text = value.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(
+            f"{value!r} is not KEY=VALUE (e.g. ppo.learning_rate=1e-4)"
+        )
+    try:
+        return key, yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise argparse.ArgumentTypeError(f"{value!r}: the value is not valid YAML") from None
+
+
+# --------------------------------------------------------------------------- commands
+def _cmd_dataset(args: argparse.Namespace) -> int:
+    from predyn.rl.dataset import InvalidDataset, build_dataset, plan_samples
+
+    task = TASKS[args.task]
+    centre = task.default_target
+    low = args.low or [c - h for c, h in zip(centre, BOX_HALF_SIZE_M, strict=True)]
+    high = args.high or [c + h for c, h in zip(centre, BOX_HALF_SIZE_M, strict=True)]
+    grid = args.grid if args.grid is not None or args.samples is not None else [3, 3, 1]
+    options: dict[str, Any] = {"max_iter": args.max_iter}
+    if args.nodes is not None:
+        options["n_nodes"] = args.nodes
+    if args.control is not None:
+        options["n_control"] = args.control
+    try:
+        plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
+        result = build_dataset(args.out, args.task, plan, options, args.address, progress=print)
+    except InvalidDataset as err:
+        return _error("dataset", err)
+    if result.converged == 0:
+        print(
+            f"predyn dataset: error: no sample converged; the last iterates are in {args.out} "
+            "(train with include_unconverged: true to use them)",
+            file=sys.stderr,
+        )
+        return 3
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from predyn.envs.env_config import InvalidEnvOption
+    from predyn.envs.human.avatar import InvalidAvatar
+    from predyn.rl.config import InvalidTrainConfig, load_train_config
+    from predyn.rl.dataset import InvalidDataset
+    from predyn.rl.train import train
+
+    overrides: dict[str, Any] = dict(args.set or [])
+    overrides["task"] = args.task
+    for key, value in (
+        ("references", args.references),
+        ("total_timesteps", args.timesteps),
+        ("seed", args.seed),
+        ("bc.episodes", args.bc_episodes),
+        ("n_envs", args.envs),
+    ):
+        if value is not None:
+            overrides[key] = value
+    try:
+        source = args.config
+        if source is None:
+            from predyn.rl.config import train_config_path
+
+            try:
+                train_config_path(args.task)
+                source = args.task
+            except InvalidTrainConfig:
+                source = None
+        config = load_train_config(source, overrides)
+        if config.task != args.task:
+            raise InvalidTrainConfig(f"task: the config is for {config.task!r}, not {args.task!r}")
+        out = Path(args.out or f"results/train/{args.task}")
+        train(config, out, progress=print, resume=not args.fresh)
+    except (InvalidTrainConfig, InvalidDataset, InvalidEnvOption, InvalidAvatar) as err:
+        return _error("train", err)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from predyn.envs.env_config import InvalidEnvOption
+    from predyn.rl.config import InvalidTrainConfig
+    from predyn.rl.dataset import InvalidDataset
+    from predyn.rl.evaluate import InvalidEvaluation, evaluate
+    from predyn.rl.train import load_policy
+
+    try:
+        _, meta = load_policy(args.policy)
+        if meta.get("task") != args.task:
+            raise InvalidEvaluation(
+                f"policy: {args.policy} was trained for {meta.get('task')!r}, not {args.task!r}"
+            )
+        out = Path(args.out or f"results/eval/{args.task}")
+        evaluate(
+            args.policy,
+            args.references,
+            out,
+            start=args.start,
+            include_unconverged=args.include_unconverged,
+            record=not args.no_record,
+            progress=print,
+        )
+    except (InvalidEvaluation, InvalidTrainConfig, InvalidDataset, InvalidEnvOption) as err:
+        return _error("eval", err)
+    return 0
+
+
+# ----------------------------------------------------------------------------- parser
+def add_subcommands(subparsers: Any) -> None:
+    """Add ``dataset``, ``train`` and ``eval`` to the ``predyn`` tool's subparsers."""
+    p = subparsers.add_parser(
+        "dataset",
+        help="solve a grid or random sample of targets: a reference dataset",
+        description="Solve the task for a grid or a random sample of targets (and avatars), "
+        "each warm-started from its nearest solved neighbour, into a folder with a manifest. "
+        "Rerunning the same command resumes: finished samples are skipped, an interrupted "
+        "one is redone. Runs here, or on a Ray cluster with --address.",
+    )
+    p.add_argument("task", choices=DATASET_TASKS, help="task with a solver")
+    p.add_argument("--out", required=True, help="dataset folder (created, or resumed)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument(
+        "--grid",
+        nargs=3,
+        type=_positive_int,
+        metavar=("NX", "NY", "NZ"),
+        help="targets on a grid of the box, points per axis (default: 3 3 1)",
+    )
+    which.add_argument("--samples", type=_positive_int, help="random targets in the box")
+    p.add_argument(
+        "--low", nargs=3, type=float, metavar=("X", "Y", "Z"), help="box corner, m"
+    )
+    p.add_argument(
+        "--high",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="opposite box corner, m (default box: the task's target +-(2, 3, 0.3) m)",
+    )
+    p.add_argument(
+        "--avatars",
+        nargs="+",
+        default=["santos"],
+        metavar="AVATAR",
+        help="avatars (built-in names or YAML paths): every grid target for each, or one "
+        "drawn per random target (default: santos)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the random sample")
+    p.add_argument("--nodes", type=_positive_int, help="time nodes (default: the task's)")
+    p.add_argument(
+        "--control", type=_positive_int, help="B-spline control points (default: the task's)"
+    )
+    p.add_argument("--max-iter", type=_positive_int, default=1500, help="IPOPT iteration limit")
+    p.add_argument(
+        "--address",
+        default=None,
+        help="run the solves as Ray tasks: a Ray cluster address (auto, ray://host:10001) or "
+        "'local' to start Ray on this machine (default: no Ray, one solve at a time here)",
+    )
+    p.set_defaults(func=_cmd_dataset)
+
+    p = subparsers.add_parser(
+        "train",
+        help="train a PPO policy that imitates solver references",
+        description="Train a PPO policy (stable-baselines3) on the task's environment, "
+        "imitating references (files or dataset folders), optionally warm-started by "
+        "behaviour cloning. Options come from configs/train/TASK.yaml (or --config), then "
+        "the flags below and --set. Writes checkpoints, TensorBoard logs (OUT/tb), "
+        "episodes.csv and policy.zip + policy.json; rerunning resumes from the last "
+        "checkpoint.",
+    )
+    p.add_argument("task", choices=TRAINABLE_TASKS, help="task")
+    p.add_argument("--config", help="training config: a name of configs/train or a .yaml path")
+    p.add_argument(
+        "--references",
+        nargs="+",
+        metavar="PATH",
+        help="reference .npz files, solve output folders or dataset folders",
+    )
+    p.add_argument("--timesteps", type=_positive_int, help="total environment steps")
+    p.add_argument("--seed", type=int, help="seed")
+    p.add_argument("--envs", type=_positive_int, help="environments stepped together")
+    p.add_argument(
+        "--bc-episodes",
+        type=int,
+        help="episodes of reference actions for behaviour cloning (0: none)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        type=_setting,
+        metavar="KEY=VALUE",
+        help="override a config field, e.g. --set ppo.learning_rate=1e-4 (repeatable)",
+    )
+    p.add_argument("--out", help="run folder (default: results/train/TASK)")
+    p.add_argument(
+        "--fresh", action="store_true", help="start over instead of resuming a checkpoint"
+    )
+    p.set_defaults(func=_cmd_train)
+
+    p = subparsers.add_parser(
+        "eval",
+        help="compare a policy with the solver on held-out targets",
+        description="Run a trained policy on the targets of references the solver produced "
+        "and compare: aim error, effort, discomfort, smallest NCM margin, share of frames "
+        "with infeasible contact, falls, joint tracking error, wall time per motion. Writes "
+        "eval.json, metrics.png, joints.png and side_by_side.rrd (rerun).",
+    )
+    p.add_argument("task", choices=TRAINABLE_TASKS, help="task")
+    p.add_argument("--policy", required=True, help="policy .zip (with its .json) or run folder")
+    p.add_argument(
+        "--references",
+        nargs="+",
+        required=True,
+        metavar="PATH",
+        help="held-out references: dataset folders, solve output folders or .npz files",
+    )
+    p.add_argument("--out", help="output folder (default: results/eval/TASK)")
+    p.add_argument(
+        "--start",
+        choices=("reference", "task"),
+        default="reference",
+        help="start each episode at the reference's first frame, or at the task's own start "
+        "posture (default: reference)",
+    )
+    p.add_argument(
+        "--include-unconverged",
+        action="store_true",
+        help="also use references whose solve did not converge",
+    )
+    p.add_argument("--no-record", action="store_true", help="skip the rerun recording")
+    p.set_defaults(func=_cmd_eval)

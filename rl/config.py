@@ -1,0 +1,343 @@
+"""Typed, frozen configuration of a training run, and YAML overrides validated on load.
+
+The defaults live in the dataclasses (one obvious place). A YAML file of ``configs/train/``
+(``aim.yaml``, ``kneel.yaml``, ``prone.yaml``) or any other path only overrides them, with the
+same nesting (``ppo:`` and ``bc:`` sections); :func:`load_train_config` checks every key and
+value and raises :class:`InvalidTrainConfig` naming the bad key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+import yaml
+
+from predyn.envs.env_config import DEFAULT_CONTROL_FREQUENCY_HZ, REWARD_TERMS
+from predyn.envs.tasks import TASKS
+
+TRAIN_CONFIG_FOLDER = "train"
+"""Folder of ``predyn.configs`` that holds the named training configurations."""
+
+
+class InvalidTrainConfig(ValueError):
+    """A training option is unknown or has a bad value; the message names it and what is allowed."""
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyperparameters of stable-baselines3 PPO and of its policy network."""
+
+    learning_rate: float = 3e-4
+    """Adam step size of the policy and value networks."""
+    n_steps: int = 1024
+    """Environment steps per environment between two updates (rollout length)."""
+    batch_size: int = 256
+    """Minibatch size of the PPO epochs."""
+    n_epochs: int = 10
+    """Passes over each rollout."""
+    gamma: float = 0.99
+    """Discount factor per control step."""
+    gae_lambda: float = 0.95
+    """Generalised advantage estimation parameter."""
+    clip_range: float = 0.2
+    """PPO ratio clipping."""
+    ent_coef: float = 0.0
+    """Entropy bonus weight."""
+    vf_coef: float = 0.5
+    """Value-loss weight."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clipping."""
+    target_kl: float | None = None
+    """Stop an update's epochs early when the KL divergence exceeds this (``None``: never)."""
+    net_arch: tuple[int, ...] = (128, 128)
+    """Hidden layer widths of the policy and of the value network (separate MLPs)."""
+    activation: Literal["tanh", "relu"] = "tanh"
+    """Activation of the hidden layers."""
+    log_std_init: float = -2.0
+    """Initial log standard deviation of the Gaussian actions (actions are in [-1, 1] over a
+    joint's range, so 0.14 moves a servo's target by 7% of the range)."""
+    initial_action: Literal["reference", "zero"] = "reference"
+    """Initial mean action: the mean reference action (the servo targets that hold the
+    reference; without one, the standing posture), or 0 (mid-range targets)."""
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Behaviour cloning of the policy mean on reference (observation, action) pairs."""
+
+    episodes: int = 0
+    """Episodes of reference actions played to collect pairs; 0 switches cloning off."""
+    action_noise: float = 0.05
+    """Noise on the played (not the labelled) actions, so the pairs cover states near the
+    reference, in normalised action units."""
+    epochs: int = 30
+    """Passes over the collected pairs."""
+    learning_rate: float = 1e-3
+    """Adam step size of the cloning."""
+    batch_size: int = 256
+    """Minibatch size of the cloning."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One PPO training run: what to imitate, the environment options, budget and seeds."""
+
+    task: str = "aim"
+    """Task name: aim, kneel or prone."""
+    references: tuple[str, ...] = ()
+    """Reference ``.npz`` files or dataset folders (``predyn dataset``) to imitate; each episode
+    draws one. Empty: no imitation (the task's rewards alone)."""
+    include_unconverged: bool = False
+    """Also imitate references whose solve did not converge (the kneel solver's last iterate,
+    for development)."""
+    observe_reference: bool = False
+    """Show the reference's next poses to the policy. Off by default: the policy then sees the
+    target and the avatar only, so it runs on new targets without a solver."""
+    reference_state_init: bool = True
+    """Start episodes at a random frame of the reference (else at its first frame)."""
+    target_low: tuple[float, float, float] | None = None
+    """Without references: lower corner of the box targets are drawn from, m (with
+    ``target_high``); ``None``: the task's default target."""
+    target_high: tuple[float, float, float] | None = None
+    """Without references: upper corner of the target box, m."""
+    avatars: tuple[str, ...] = ("santos",)
+    """Without references: avatars (built-in names or YAML paths) drawn at each reset. With
+    references the avatar is each reference's."""
+    control_frequency_hz: float = DEFAULT_CONTROL_FREQUENCY_HZ
+    """Policy decisions per second (a divisor of 500 Hz)."""
+    reset_noise_rad: float = 0.01
+    """Uniform noise on the initial joint angles, rad."""
+    reward_scales: Mapping[str, float] | None = None
+    """Reward weights that replace the environment's defaults, by term name."""
+    total_timesteps: int = 200_000
+    """Environment steps of the whole run (a resumed run continues to this count)."""
+    n_envs: int = 1
+    """Environments stepped in one process (DummyVecEnv)."""
+    seed: int = 0
+    """Seed of the environments, the networks and the sampling."""
+    checkpoint_every: int = 20_000
+    """Environment steps between two checkpoints."""
+    normalizer_steps: int = 300
+    """Steps of a reference (or holding) rollout from which the observation normaliser of the
+    policy is computed."""
+    torch_threads: int = 1
+    """Threads of torch (small MLPs on a shared 2-core machine: 1)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyperparameters."""
+    bc: BCConfig = field(default_factory=BCConfig)
+    """Behaviour-cloning warm start."""
+
+
+def _type_name(hint: Any) -> str:
+    origin = get_origin(hint)
+    if origin is Literal:
+        return " or ".join(repr(a) for a in get_args(hint))
+    if origin in (Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(hint))
+    if origin is tuple:
+        args = get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a list of {_type_name(args[0])}"
+        return f"a list of {len(args)} {_type_name(args[0])}"
+    if origin is not None and issubclass(origin, Mapping):
+        return "a mapping"
+    if hint is type(None):
+        return "null"
+    return getattr(hint, "__name__", str(hint))
+
+
+def _coerce(name: str, value: Any, hint: Any) -> Any:
+    """``value`` converted to ``hint`` or :class:`InvalidTrainConfig` naming ``name``."""
+    origin = get_origin(hint)
+    bad = InvalidTrainConfig(f"{name}: {value!r} is not allowed; expected {_type_name(hint)}")
+    if origin in (Union, types.UnionType):
+        for option in get_args(hint):
+            try:
+                return _coerce(name, value, option)
+            except InvalidTrainConfig:
+                continue
+        raise bad
+    if hint is type(None):
+        if value is None:
+            return None
+        raise bad
+    if origin is Literal:
+        if value in get_args(hint):
+            return value
+        raise bad
+    if origin is tuple:
+        if isinstance(value, str) or not isinstance(value, list | tuple):
+            raise bad
+        args = get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(f"{name}[{i}]", v, args[0]) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise bad
+        pairs = zip(value, args, strict=True)
+        return tuple(_coerce(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(pairs))
+    if origin is not None and issubclass(origin, Mapping):
+        if not isinstance(value, Mapping):
+            raise bad
+        return {str(k): _coerce(f"{name}[{k!r}]", v, get_args(hint)[1]) for k, v in value.items()}
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise bad
+    if hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise bad
+    if hint is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        raise bad
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise bad
+    raise bad
+
+
+def _apply(cls: type, base: Any, overrides: Mapping[str, Any], prefix: str) -> Any:
+    hints = get_type_hints(cls)
+    allowed = [f.name for f in fields(cls)]
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        name = f"{prefix}{key}"
+        if key not in allowed:
+            raise InvalidTrainConfig(
+                f"{name}: unknown key; allowed keys{' of ' + prefix[:-1] if prefix else ''}: "
+                f"{', '.join(allowed)}"
+            )
+        hint = hints[key]
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+            if not isinstance(value, Mapping):
+                keys = ", ".join(f.name for f in fields(hint))
+                raise InvalidTrainConfig(f"{name}: expected a mapping with keys among {keys}")
+            changes[key] = _apply(hint, getattr(base, key), value, f"{name}.")
+        else:
+            changes[key] = _coerce(name, value, hint)
+    return dataclasses.replace(base, **changes)
+
+
+def _check(config: TrainConfig) -> TrainConfig:
+    if config.task not in TASKS:
+        raise InvalidTrainConfig(f"task: {config.task!r} is not allowed; tasks: {', '.join(TASKS)}")
+    if (config.target_low is None) != (config.target_high is None):
+        raise InvalidTrainConfig("target_low, target_high: give both corners of the box or none")
+    if config.target_low is not None and config.target_high is not None and any(
+        lo > hi for lo, hi in zip(config.target_low, config.target_high, strict=True)
+    ):
+        raise InvalidTrainConfig(
+            f"target_low: {config.target_low} must not exceed target_high {config.target_high}"
+        )
+    if config.reward_scales is not None:
+        unknown = sorted(set(config.reward_scales) - set(REWARD_TERMS))
+        if unknown:
+            raise InvalidTrainConfig(
+                f"reward_scales: unknown terms {unknown}; terms: {', '.join(REWARD_TERMS)}"
+            )
+    positive = {
+        "total_timesteps": config.total_timesteps,
+        "n_envs": config.n_envs,
+        "checkpoint_every": config.checkpoint_every,
+        "torch_threads": config.torch_threads,
+        "ppo.n_steps": config.ppo.n_steps,
+        "ppo.batch_size": config.ppo.batch_size,
+        "ppo.n_epochs": config.ppo.n_epochs,
+        "bc.epochs": config.bc.epochs,
+        "bc.batch_size": config.bc.batch_size,
+    }
+    for name, value in positive.items():
+        if value < 1:
+            raise InvalidTrainConfig(f"{name}: {value} is not allowed; use a whole number >= 1")
+    if config.bc.episodes < 0 or config.normalizer_steps < 0:
+        raise InvalidTrainConfig("bc.episodes, normalizer_steps: use a whole number >= 0")
+    if not config.ppo.net_arch or min(config.ppo.net_arch) < 1:
+        raise InvalidTrainConfig("ppo.net_arch: give one or more layer widths >= 1")
+    if not config.avatars:
+        raise InvalidTrainConfig("avatars: give at least one avatar")
+    return config
+
+
+def train_config_path(name: str) -> Path:
+    """The YAML file of a named configuration of ``configs/train`` (or ``name`` as a path)."""
+    path = Path(name)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.exists():
+            raise InvalidTrainConfig(f"config: file {path} does not exist")
+        return path
+    folder = resources.files("predyn.configs").joinpath(TRAIN_CONFIG_FOLDER)
+    candidate = folder.joinpath(f"{name}.yaml")
+    if not candidate.is_file():
+        names = sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
+        raise InvalidTrainConfig(
+            f"config: no training configuration {name!r}; named ones: {', '.join(names)}, "
+            "or give a path to a .yaml file"
+        )
+    return Path(str(candidate))
+
+
+def load_train_config(
+    source: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+) -> TrainConfig:
+    """The defaults, overridden by a YAML file and then by ``overrides``.
+
+    ``source`` is a path or a name of ``configs/train``; ``overrides`` holds nested mappings or
+    dotted keys such as ``"ppo.learning_rate"``.
+
+    Raises:
+        InvalidTrainConfig: an unknown key or a bad value, naming it and what is allowed.
+    """
+    config = TrainConfig()
+    if source is not None:
+        path = train_config_path(str(source))
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as err:
+            raise InvalidTrainConfig(f"config: {path} is not valid YAML: {err}") from None
+        if not isinstance(data, Mapping):
+            raise InvalidTrainConfig(f"config: {path} must hold a mapping of option to value")
+        config = _apply(TrainConfig, config, data, "")
+    if overrides:
+        config = _apply(TrainConfig, config, nest(overrides), "")
+    return _check(config)
+
+
+def nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"ppo.learning_rate": 1e-3}`` as ``{"ppo": {"learning_rate": 1e-3}}``."""
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            inner = out.setdefault(head, {})
+            if not isinstance(inner, dict):
+                raise InvalidTrainConfig(f"{head}: given both as a value and as a section")
+            inner.update(nest({rest: value}))
+        elif isinstance(value, Mapping):
+            inner = out.setdefault(head, {})
+            if not isinstance(inner, dict):
+                raise InvalidTrainConfig(f"{head}: given both as a value and as a section")
+            inner.update(nest(value))
+        else:
+            out[head] = value
+    return out
+
+
+def to_dict(config: TrainConfig) -> dict[str, Any]:
+    """The configuration as plain YAML-ready data (tuples as lists)."""
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, tuple | list):
+            return [plain(v) for v in value]
+        if isinstance(value, Mapping):
+            return {k: plain(v) for k, v in value.items()}
+        return value
+
+    return {k: plain(v) for k, v in dataclasses.asdict(config).items()}

@@ -1,0 +1,568 @@
+"""A trained policy against the solver on the same (held-out) targets.
+
+For every reference of the evaluation set the policy runs one deterministic episode in the
+task's environment (no reset noise), starting where the reference starts (``start=
+"reference"``) or at the task's own start posture (``start="task"``). Both motions are then
+measured the same way, over the task's duration ``[0, T]``:
+
+==========================  ===============================================================
+figure                      meaning
+==========================  ===============================================================
+aim_error_deg               angle between the sight line (rear to front sight) and the line
+                            from the rear sight to the target at ``t = T``, deg (aiming tasks)
+effort                      dynamic effort ``int_0^T sum_j tau_j^2 dt``, N^2 m^2 s (policy:
+                            the environment's torques after the NCM re-partition)
+discomfort                  ``int_0^T`` joint discomfort (eq. 5.11.1, k = 5, scale 1) ``dt``
+min_ncm_margin_m            smallest signed distance of an NCM point inside its contact area
+                            (areas as horizontal rectangles at their sites), m
+infeasible_contact_share    share of frames (policy: control steps; solver: nodes) whose
+                            contact wrenches break NCM, friction or torsion (policy: no
+                            feasible re-partition)
+fell                        1 when the episode ended early (fall, lost tracking, divergence)
+joint_error_deg             mean over steps of the RMS joint-angle error against the
+                            reference, deg (solver: 0)
+wall_seconds                wall time to produce the motion, s (policy: the episode,
+                            simulation included; solver: the dataset's build and solve time)
+policy_seconds              policy inference only, s (policy)
+==========================  ===============================================================
+
+``evaluate`` writes ``eval.json`` (per target and means, for both, the goals checked and
+whether the references are the policy's training ones or held out),
+``metrics.png`` (every figure per target, policy against solver), ``joints.png`` (a few joint
+angles of the first target, policy and reference) and ``side_by_side.rrd`` (rerun: the policy's
+motion, with its contact forces, next to the reference's, offset 1.5 m to the left).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from predyn.envs import rewards  # noqa: E402
+from predyn.envs.base_env import GROUND_MU, PredynEnv  # noqa: E402
+from predyn.envs.contact import ContactArea  # noqa: E402
+from predyn.envs.contact.ncm import linear_constraints_satisfied, ncm_constraint  # noqa: E402
+from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
+from predyn.envs.recording import record_motion  # noqa: E402
+from predyn.envs.reference import Reference, load_reference  # noqa: E402
+from predyn.rl.dataset import DatasetSample, InvalidDataset, reference_samples  # noqa: E402
+from predyn.rl.scenarios import (  # noqa: E402
+    ReferenceTable,
+    Scenario,
+    make_scenario_env,
+    scenario_from_reference,
+)
+from predyn.rl.train import load_policy  # noqa: E402
+
+FloatArray = NDArray[np.float64]
+
+FIGURES = (
+    "aim_error_deg",
+    "effort",
+    "discomfort",
+    "min_ncm_margin_m",
+    "infeasible_contact_share",
+    "fell",
+    "joint_error_deg",
+    "wall_seconds",
+)
+"""The figures measured for both the policy and the solver (see the module docstring)."""
+GOALS = {
+    "training_joint_error_deg": 3.0,
+    "training_no_fall_share": 0.95,
+    "held_out_aim_error_deg": 1.0,
+    "effort_ratio": 1.2,
+    "speedup": 100.0,
+}
+"""Goals of the policies: joint error and falls on training references, aim error, effort
+relative to the solver and speed-up per motion on held-out targets."""
+SIDE_OFFSET_M = 1.5
+"""The reference is drawn this far to the left (+y) of the policy in the recording, m."""
+PLOTTED_JOINTS = (
+    "right_shoulder_flexion",
+    "right_elbow_flexion",
+    "left_shoulder_flexion",
+    "left_elbow_flexion",
+    "right_hip_flexion",
+    "right_knee_flexion",
+)
+NCM_TOLERANCE = 1e-6
+"""Relative tolerance of the solver's contact rows when counting infeasible nodes."""
+STARTS = ("reference", "task")
+
+
+class InvalidEvaluation(ValueError):
+    """The evaluation's options are wrong; the message says which and what is allowed."""
+
+
+@dataclass
+class Motion:
+    """A motion sampled at frames: what the figures are computed from."""
+
+    times: FloatArray  # (F,) s
+    qpos: FloatArray  # (F, nq)
+    joint_torques: FloatArray  # (F, 49) N m
+    wrenches: FloatArray  # (F, n_areas, 6) world, about each area's site
+    active: NDArray[np.bool_]  # (F, n_areas)
+    feasible: NDArray[np.bool_]  # (F,)
+
+
+def sight_error_deg(model: mujoco.MjModel, data: mujoco.MjData, target: FloatArray) -> float:
+    """Angle between the sight line and the rear sight to ``target`` line, at ``data``, deg."""
+    rear = data.site("rifle_rear_sight").xpos
+    front = data.site("rifle_front_sight").xpos
+    sight, aim = front - rear, target - rear
+    cos = float(sight @ aim / (np.linalg.norm(sight) * np.linalg.norm(aim)))
+    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
+
+
+def _areas_at(env: PredynEnv, data: mujoco.MjData) -> list[ContactArea]:
+    """Every task area as a horizontal rectangle at its site (as the environment builds them)."""
+    areas = []
+    for i, site in enumerate(env.area_sites):
+        frame = data.site_xmat[site].reshape(3, 3)
+        axis = frame[:, 0].copy()
+        axis[2] = 0.0
+        if axis @ axis < 1e-6:
+            axis = frame[:, 1].copy()
+            axis[2] = 0.0
+        areas.append(
+            ContactArea.rectangle(
+                data.site_xpos[site].copy(),
+                env.area_sizes[i],
+                (0.0, 0.0, 1.0),
+                axis / np.linalg.norm(axis),
+                GROUND_MU,
+                name=env.area_names[i],
+            )
+        )
+    return areas
+
+
+def motion_figures(
+    env: PredynEnv,
+    motion: Motion,
+    target: FloatArray,
+    duration_s: float,
+    effort: float | None = None,
+) -> dict[str, float]:
+    """Aim error, effort, discomfort, NCM margin and infeasible share of a motion."""
+    model = env.model
+    data = mujoco.MjData(model)
+    inside = motion.times <= duration_s + 1e-9
+    t = motion.times[inside]
+    q = motion.qpos[inside]
+    if effort is None:
+        effort = float(np.trapezoid(np.sum(motion.joint_torques[inside] ** 2, axis=1), t))
+    discomfort = np.array(
+        [rewards.joint_discomfort(row[7:], env.joint_lower, env.joint_upper) for row in q]
+    )
+    end = int(np.argmin(np.abs(motion.times - duration_s)))
+    data.qpos[:] = motion.qpos[end]
+    mujoco.mj_kinematics(model, data)
+    aim = sight_error_deg(model, data, target) if env.task.aim else math.nan
+    margin = math.inf
+    for k in range(len(motion.times)):
+        if not motion.active[k].any():
+            continue
+        data.qpos[:] = motion.qpos[k]
+        mujoco.mj_kinematics(model, data)
+        areas = _areas_at(env, data)
+        for i in np.flatnonzero(motion.active[k]):
+            margin = min(margin, ncm_constraint(areas[i], motion.wrenches[k, i]).signed_distance)
+    return {
+        "aim_error_deg": aim,
+        "effort": effort,
+        "discomfort": float(np.trapezoid(discomfort, t)) if len(t) > 1 else 0.0,
+        "min_ncm_margin_m": margin if math.isfinite(margin) else -math.inf,
+        "infeasible_contact_share": float(np.mean(~motion.feasible)),
+    }
+
+
+def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
+    """The reference's nodes as a :class:`Motion` (contact rows checked at every node)."""
+    data = mujoco.MjData(env.model)
+    feasible = np.ones(len(reference.times), dtype=bool)
+    index = [reference.area_names.index(a) for a in env.area_names]
+    wrenches = reference.wrenches[:, index]
+    active = reference.active[:, index]
+    for k in range(len(reference.times)):
+        data.qpos[:] = reference.qpos[k]
+        mujoco.mj_kinematics(env.model, data)
+        areas = _areas_at(env, data)
+        for i in np.flatnonzero(active[k]):
+            if not linear_constraints_satisfied(areas[i], wrenches[k, i], NCM_TOLERANCE):
+                feasible[k] = False
+    return Motion(reference.times, reference.qpos, reference.tau[:, 6:], wrenches, active, feasible)
+
+
+@dataclass
+class Episode:
+    """One deterministic episode of the policy."""
+
+    motion: Motion
+    fell: bool
+    joint_error_deg: float
+    wall_seconds: float
+    policy_seconds: float
+    steps: int
+
+
+def run_policy(
+    model: Any, slot_env: Any, env: PredynEnv, table: ReferenceTable, seed: int = 0
+) -> Episode:
+    """Run the policy deterministically for one episode and record what the figures need."""
+    obs, _ = slot_env.reset(seed=seed)
+    times, qpos, torques, wrenches, active, feasible, errors = [], [], [], [], [], [], []
+    times.append(env.time_s)
+    qpos.append(env.data.qpos.copy())
+    n_areas = len(env.area_names)
+    torques.append(np.zeros(49))
+    wrenches.append(np.zeros((n_areas, 6)))
+    active.append(np.zeros(n_areas, dtype=bool))
+    feasible.append(True)
+    policy_seconds = 0.0
+    start = time.perf_counter()
+    fell = False
+    while True:
+        tick = time.perf_counter()
+        action, _ = model.predict(obs, deterministic=True)
+        policy_seconds += time.perf_counter() - tick
+        obs, _, terminated, truncated, info = slot_env.step(action)
+        times.append(env.time_s)
+        qpos.append(env.data.qpos.copy())
+        torques.append(np.asarray(info["joint_torques"]))
+        wrenches.append(np.asarray(info["contact_wrenches"]))
+        active.append(np.array([a in info["active_areas"] for a in env.area_names]))
+        feasible.append(bool(info["ncm_feasible"]))
+        diff = env.data.qpos[7:] - table.joint_angles[table.at(env.step_count)]
+        errors.append(math.degrees(math.sqrt(float(diff @ diff) / diff.size)))
+        if terminated or truncated:
+            fell = bool(terminated)
+            break
+    wall = time.perf_counter() - start
+    motion = Motion(
+        np.asarray(times),
+        np.asarray(qpos),
+        np.asarray(torques),
+        np.asarray(wrenches),
+        np.asarray(active),
+        np.asarray(feasible),
+    )
+    return Episode(motion, fell, float(np.mean(errors)), wall, policy_seconds, len(errors))
+
+
+def _policy_environment(
+    task: str, sample: DatasetSample, meta: dict[str, Any], start: str
+) -> tuple[Any, PredynEnv]:
+    options = dict(meta.get("env_options", {}))
+    options["reset_noise_rad"] = 0.0
+    scenario = scenario_from_reference(str(sample.reference), sample.id)
+    if start == "task":
+        if meta.get("observe_reference"):
+            raise InvalidEvaluation(
+                "start: 'task' runs without a reference, but this policy observes one"
+            )
+        scenario = Scenario(None, scenario.avatar, list(sample.target), sample.id, scenario.rifle)
+    slot = make_scenario_env(
+        task, scenario, bool(meta.get("observe_reference")), "first", **options
+    )
+    return slot.env, slot.unwrapped
+
+
+def _means(rows: Sequence[dict[str, float]]) -> dict[str, float]:
+    out = {}
+    for key in rows[0]:
+        values = np.array([r[key] for r in rows], dtype=float)
+        finite = values[np.isfinite(values)]
+        out[key] = float(np.mean(finite)) if len(finite) else float(values[0])
+    return out
+
+
+def _training_references(meta: dict[str, Any]) -> set[str] | None:
+    """Resolved paths of the references the policy was trained on (``None``: unknown)."""
+    config = meta.get("config", {})
+    try:
+        samples = reference_samples(
+            config.get("references", []), bool(config.get("include_unconverged", False))
+        )
+        return {str(Path(s.reference).resolve()) for s in samples}
+    except InvalidDataset:
+        return None
+
+
+def _goals(policy: dict[str, float], solver: dict[str, float]) -> dict[str, Any]:
+    effort_ratio = policy["effort"] / solver["effort"] if solver["effort"] > 0 else math.nan
+    speedup = (
+        solver["wall_seconds"] / policy["wall_seconds"] if policy["wall_seconds"] > 0 else math.nan
+    )
+    return {
+        "aim_error_deg": {
+            "for": "held-out",
+            "value": policy["aim_error_deg"],
+            "goal": f"< {GOALS['held_out_aim_error_deg']}",
+            "met": bool(policy["aim_error_deg"] < GOALS["held_out_aim_error_deg"]),
+        },
+        "effort_ratio": {
+            "for": "held-out",
+            "value": effort_ratio,
+            "goal": f"<= {GOALS['effort_ratio']}",
+            "met": bool(effort_ratio <= GOALS["effort_ratio"]),
+        },
+        "speedup": {
+            "for": "held-out",
+            "value": speedup,
+            "goal": f">= {GOALS['speedup']:.0f}",
+            "met": bool(speedup >= GOALS["speedup"]),
+        },
+        "joint_error_deg": {
+            "for": "training",
+            "value": policy["joint_error_deg"],
+            "goal": f"< {GOALS['training_joint_error_deg']}",
+            "met": bool(policy["joint_error_deg"] < GOALS["training_joint_error_deg"]),
+        },
+        "no_fall_share": {
+            "for": "training",
+            "value": 1.0 - policy["fell"],
+            "goal": f">= {GOALS['training_no_fall_share']}",
+            "met": bool(1.0 - policy["fell"] >= GOALS["training_no_fall_share"]),
+        },
+    }
+
+
+def _table(rows: list[dict[str, Any]], means: dict[str, dict[str, float]]) -> str:
+    header = f"{'target':>22s} {'who':6s} " + " ".join(f"{k[:12]:>12s}" for k in FIGURES)
+    lines = [header]
+
+    def line(label: str, who: str, figures: dict[str, float]) -> str:
+        return f"{label:>22s} {who:6s} " + " ".join(f"{figures[k]:12.4g}" for k in FIGURES)
+
+    for row in rows:
+        label = f"{row['id']} {tuple(round(v, 2) for v in row['target'])}"
+        lines.append(line(label, "policy", row["policy"]))
+        lines.append(line("", "solver", row["solver"]))
+    lines.append(line("mean", "policy", means["policy"]))
+    lines.append(line("", "solver", means["solver"]))
+    return "\n".join(lines)
+
+
+def _finite(value: float) -> float:
+    """``value``, or NaN (not drawn) when infinite."""
+    return value if math.isfinite(value) else math.nan
+
+
+def _plot_metrics(rows: list[dict[str, Any]], path: Path) -> Path:
+    fig, axes = plt.subplots(2, 4, figsize=(15, 7))
+    x = np.arange(len(rows))
+    for ax, key in zip(axes.ravel(), FIGURES, strict=True):
+        policy = [_finite(r["policy"][key]) for r in rows]
+        solver = [_finite(r["solver"][key]) for r in rows]
+        ax.bar(x - 0.2, policy, 0.4, label="policy")
+        ax.bar(x + 0.2, solver, 0.4, label="solver")
+        ax.set_title(key, fontsize=9)
+        ax.set_xticks(x, [r["id"] for r in rows], fontsize=7, rotation=90)
+        if key == "wall_seconds" and all(v > 0 for v in policy + solver if math.isfinite(v)):
+            ax.set_yscale("log")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle("policy against solver on the evaluation targets")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _plot_joints(episode: Episode, table: ReferenceTable, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for name in PLOTTED_JOINTS:
+        j = JOINT_NAMES.index(name)
+        line = ax.plot(episode.motion.times, np.degrees(episode.motion.qpos[:, 7 + j]), label=name)
+        steps = min(len(table.times), len(episode.motion.times))
+        ax.plot(
+            table.times[:steps],
+            np.degrees(table.joint_angles[:steps, j]),
+            "--",
+            color=line[0].get_color(),
+        )
+    ax.set(xlabel="time (s)", ylabel="joint angle (deg)")
+    ax.set_title("policy (solid), reference (dashed)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def record_side_by_side(
+    env: PredynEnv, episode: Episode, table: ReferenceTable, path: Path
+) -> Path:
+    """A rerun recording of the policy's motion next to the reference (offset to the left)."""
+    parent = mujoco.MjSpec.from_string(env.human.mjcf)
+    parent.attach(mujoco.MjSpec.from_string(env.human.mjcf), prefix="reference/",
+                  frame=parent.worldbody.add_frame())
+    model = parent.compile()
+    nq = env.model.nq
+    frames = len(episode.motion.times)
+    reference = np.empty((frames, nq))
+    qpos_ref = table.reference.qpos
+    for j in range(nq):
+        reference[:, j] = np.interp(episode.motion.times, table.reference.times, qpos_ref[:, j])
+    reference[:, 3:7] /= np.linalg.norm(reference[:, 3:7], axis=1, keepdims=True)
+    reference[:, 1] += SIDE_OFFSET_M
+    both = np.concatenate([episode.motion.qpos, reference], axis=1)
+    data = mujoco.MjData(env.model)
+    arrows = {}
+    for i, name in enumerate(env.area_names):
+        per_frame = np.zeros((frames, 2, 3))
+        for k in range(frames):
+            wrench = episode.motion.wrenches[k, i]
+            if episode.motion.active[k, i] and wrench[2] > 1e-6:
+                data.qpos[:] = episode.motion.qpos[k]
+                mujoco.mj_kinematics(env.model, data)
+                center = data.site_xpos[env.area_sites[i]]
+                per_frame[k, 0] = center + np.array([-wrench[4], wrench[3], 0.0]) / wrench[2]
+                per_frame[k, 1] = wrench[:3] * 1e-3
+        arrows[f"policy_force/{name}"] = per_frame
+    return record_motion(model, both, episode.motion.times, path, arrows=arrows)
+
+
+def evaluate(
+    policy: str | Path,
+    references: Sequence[str | Path],
+    out: str | Path,
+    start: str = "reference",
+    include_unconverged: bool = False,
+    record: bool = True,
+    progress: Callable[[str], object] = print,
+) -> dict[str, Any]:
+    """Evaluate ``policy`` on every reference of ``references``; write and return eval.json.
+
+    Raises:
+        InvalidEvaluation: a bad option, no reference, or references of another task.
+    """
+    if start not in STARTS:
+        raise InvalidEvaluation(f"start: {start!r} is not allowed; use one of {STARTS}")
+    model, meta = load_policy(policy)
+    task = str(meta["task"])
+    samples = list(reference_samples(references, include_unconverged))
+    if not samples:
+        raise InvalidEvaluation(
+            f"references: no usable reference in {[str(r) for r in references]}"
+            + ("" if include_unconverged else " (converged ones only; see --include-unconverged)")
+        )
+    trained_on = _training_references(meta)
+    if trained_on is None:
+        kind = "unknown"
+    else:
+        seen = {str(Path(s.reference).resolve()) in trained_on for s in samples}
+        kind = "training" if seen == {True} else "held-out" if seen == {False} else "mixed"
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    first: tuple[PredynEnv, Episode, ReferenceTable] | None = None
+    for sample in samples:
+        reference = load_reference(sample.reference)
+        if reference.task != task:
+            raise InvalidEvaluation(
+                f"references: {sample.reference} is a {reference.task!r} motion; the policy "
+                f"is for {task!r}"
+            )
+        slot_env, env = _policy_environment(task, sample, meta, start)
+        table = ReferenceTable(reference, env)
+        target = np.asarray(sample.target, dtype=float)
+        episode = run_policy(model, slot_env, env, table)
+        duration = env.task.duration_s
+        policy_figures = motion_figures(env, episode.motion, target, duration)
+        policy_figures |= {
+            "fell": float(episode.fell),
+            "joint_error_deg": episode.joint_error_deg,
+            "wall_seconds": episode.wall_seconds,
+            "policy_seconds": episode.policy_seconds,
+        }
+        solver_effort = reference.solver.get("effort")
+        solver_figures = motion_figures(
+            env,
+            solver_motion(env, reference),
+            target,
+            duration,
+            None if solver_effort is None else float(solver_effort),
+        )
+        wall = sample.report.get("wall_seconds", sample.report.get("solve_seconds"))
+        solver_figures |= {
+            "fell": 0.0,
+            "joint_error_deg": 0.0,
+            "wall_seconds": math.nan if wall is None else float(wall),
+            "policy_seconds": math.nan,
+        }
+        rows.append(
+            {
+                "id": sample.id,
+                "target": list(sample.target),
+                "avatar": sample.avatar,
+                "reference": str(sample.reference),
+                "solver_converged": sample.success,
+                "steps": episode.steps,
+                "policy": policy_figures,
+                "solver": solver_figures,
+            }
+        )
+        progress(
+            f"{sample.id}: aim error {policy_figures['aim_error_deg']:.2f} deg (solver "
+            f"{solver_figures['aim_error_deg']:.2f}), joint error "
+            f"{policy_figures['joint_error_deg']:.2f} deg, "
+            + ("fell" if episode.fell else "stayed up")
+            + f", {episode.wall_seconds:.2f} s"
+        )
+        if first is None:
+            first = (env, episode, table)
+        else:
+            slot_env.close()
+    means = {
+        "policy": _means([r["policy"] for r in rows]),
+        "solver": _means([r["solver"] for r in rows]),
+    }
+    result: dict[str, Any] = {
+        "policy": str(policy),
+        "task": task,
+        "start": start,
+        "references_are": kind,
+        "targets": rows,
+        "mean": means,
+        "goals": _goals(means["policy"], means["solver"]),
+    }
+    paths = {"eval": out / "eval.json", "metrics plot": _plot_metrics(rows, out / "metrics.png")}
+    env, episode, table = cast(tuple[PredynEnv, Episode, ReferenceTable], first)
+    paths["joints plot"] = _plot_joints(episode, table, out / "joints.png")
+    if record:
+        paths["recording"] = record_side_by_side(env, episode, table, out / "side_by_side.rrd")
+    result["files"] = {k: str(v) for k, v in paths.items()}
+    (out / "eval.json").write_text(json.dumps(result, indent=2, default=_json_number))
+    for line in _table(rows, means).splitlines():
+        progress(line)
+    progress(f"these are {kind} references (the policy's .json lists its training references)")
+    for name, goal in result["goals"].items():
+        progress(
+            f"goal {name}: {goal['value']:.4g} ({goal['goal']} on {goal['for']} references): "
+            + ("met" if goal["met"] else "not met")
+        )
+    for label, path in paths.items():
+        progress(f"  {label:<14} {path}")
+    return result
+
+
+def _json_number(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")

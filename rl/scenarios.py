@@ -1,0 +1,297 @@
+"""The environments a policy trains and runs in: scenarios, wrappers and reference actions.
+
+A :class:`Scenario` is one thing an episode can be about: a reference motion to imitate (its
+target and avatar are the reference's), or, without one, an avatar and a target box.
+:class:`ScenarioEnv` draws a scenario at every reset and steps that scenario's
+``predyn/<Task>-v0`` environment (built once, on first use), so one vectorised slot of PPO
+sees every target and avatar of a dataset.
+
+Wrappers on each scenario's environment:
+
+- :class:`HideReference` removes the ``reference`` slice of the observation: the policy sees
+  the state, the target and the avatar only, the layout of an environment without a reference,
+  so it runs on targets the solver never solved;
+- :class:`TaskClock` truncates an episode at the task's duration plus hold counted on the
+  environment's own clock (an episode started at a random reference frame is shorter);
+- :class:`JointTracking` puts ``joint_error_deg``, the root-mean-square joint-angle error
+  against the reference at the same time, into ``info``.
+
+:func:`reference_actions` inverts the PD servos: the actions that make the servos exert the
+reference's joint torques along the reference (feed-forward), the labels of behaviour cloning.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, cast
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+import predyn.envs  # noqa: F401  (registers the environments)
+from predyn.envs import ENVIRONMENTS
+from predyn.envs.base_env import PredynEnv
+from predyn.envs.env_config import DEFAULT_CONTROL_FREQUENCY_HZ, episode_steps
+from predyn.envs.reference import Reference, load_reference
+from predyn.envs.tasks import get_task
+
+FloatArray = NDArray[np.float64]
+
+ENV_IDS: dict[str, str] = {task.name: env_id for env_id, _, task in ENVIRONMENTS}
+"""Gymnasium id of every task's environment."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One kind of episode: a reference to imitate, or an avatar and a target box."""
+
+    reference: str | None = None
+    """Reference ``.npz``; its target and avatar are used."""
+    avatar: Any = "santos"
+    """Avatar (name, YAML path or mapping of fields) when there is no reference."""
+    target: Any = None
+    """Target option of the environment (a point or ``{"low", "high"}``) without a reference."""
+    label: str = ""
+    """Name in logs (a dataset sample id)."""
+    rifle: dict[str, Any] = field(default_factory=dict)
+    """``rifle_model`` and ``stock_length_m`` options."""
+
+
+def scenario_from_reference(path: str, label: str = "") -> Scenario:
+    """The scenario of imitating the reference in ``path`` with its avatar and rifle."""
+    reference = load_reference(path)
+    rifle: dict[str, Any] = {}
+    if reference.rifle.get("model"):
+        rifle["rifle_model"] = reference.rifle["model"]
+    if reference.rifle.get("stock_length_m") is not None:
+        rifle["stock_length_m"] = reference.rifle["stock_length_m"]
+    return Scenario(path, dict(reference.avatar) or "santos", None, label, rifle)
+
+
+def env_options(
+    scenario: Scenario, reference_init: str = "first", **common: Any
+) -> dict[str, Any]:
+    """``gym.make`` keywords of a scenario's environment."""
+    options: dict[str, Any] = dict(common)
+    options.update(scenario.rifle)
+    options["avatar"] = scenario.avatar
+    if scenario.reference is not None:
+        options["reference"] = scenario.reference
+        options["reference_init"] = reference_init
+    elif scenario.target is not None:
+        options["target"] = scenario.target
+    return options
+
+
+class HideReference(gym.ObservationWrapper[FloatArray, Any, FloatArray]):
+    """Drop the ``reference`` slice of the observation (see the module docstring)."""
+
+    def __init__(self, env: gym.Env[FloatArray, Any]) -> None:
+        super().__init__(env)
+        u = cast(PredynEnv, env.unwrapped)
+        slices = u.observation_slices
+        size = int(cast(spaces.Box, env.observation_space).shape[0])
+        keep = np.ones(size, dtype=bool)
+        if "reference" in slices:
+            keep[slices["reference"]] = False
+        self._keep = np.flatnonzero(keep)
+        self.observation_space = spaces.Box(
+            -np.inf, np.inf, shape=(len(self._keep),), dtype=np.float64
+        )
+
+    def observation(self, observation: FloatArray) -> FloatArray:
+        """The observation without the reference's poses."""
+        return observation[self._keep]
+
+
+class TaskClock(gym.Wrapper[FloatArray, Any, FloatArray, Any]):
+    """Truncate when the environment's clock reaches the task's duration plus hold."""
+
+    def __init__(self, env: gym.Env[FloatArray, Any]) -> None:
+        super().__init__(env)
+        u = cast(PredynEnv, env.unwrapped)
+        self.episode_steps = episode_steps(u.task, u.config.control_frequency_hz, u.config.hold_s)
+
+    def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+        """Step, truncating at the end of the task's episode."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        u = cast(PredynEnv, self.env.unwrapped)
+        truncated = truncated or u.step_count >= self.episode_steps
+        return obs, float(reward), terminated, truncated, info
+
+
+class ReferenceTable:
+    """A reference sampled on the environment's control steps (as the environment does)."""
+
+    def __init__(self, reference: Reference, env: PredynEnv) -> None:
+        dt = env.config.control_dt
+        steps = episode_steps(env.task, env.config.control_frequency_hz, env.config.hold_s) + 1
+        times = np.minimum(np.arange(steps) * dt, reference.times[-1])
+
+        def sample(values: FloatArray) -> FloatArray:
+            return np.column_stack(
+                [np.interp(times, reference.times, values[:, j]) for j in range(values.shape[1])]
+            )
+
+        self.times = np.arange(steps) * dt
+        self.joint_angles = sample(reference.qpos[:, 7:])  # (steps, 49) rad
+        self.joint_velocities = sample(reference.qvel[:, 6:])  # (steps, 49) rad/s
+        self.joint_accelerations = sample(reference.qacc[:, 6:])
+        self.joint_torques = sample(reference.tau[:, 6:])  # (steps, 49) N m
+        self.reference = reference
+
+    def at(self, step: int) -> int:
+        """Row of a control step (the last row past the end)."""
+        return min(step, len(self.times) - 1)
+
+
+def reference_actions(env: PredynEnv, table: ReferenceTable) -> NDArray[np.float32]:
+    """Actions ``(steps, 49)`` whose PD servos exert the reference's torques on its path.
+
+    A servo exerts ``kp (target - q) - kd qd``; the target that gives the reference's joint
+    torque (plus the armature's share ``armature * qdd``) at the reference's ``q, qd`` is
+    ``q + (tau + armature qdd + kd qd) / kp``, mapped to ``[-1, 1]`` over the joint's range.
+    Only for ``actuation="pd"``.
+    """
+    if env.config.actuation != "pd":
+        raise ValueError("reference actions need the PD servos (actuation='pd')")
+    kp = env.model.actuator_gainprm[:, 0]
+    kd = kp * env.config.pd_damping_s
+    tau = table.joint_torques + env.config.armature_kgm2 * table.joint_accelerations
+    target = table.joint_angles + (tau + kd * table.joint_velocities) / kp
+    span = env.target_upper - env.target_lower
+    action = 2.0 * (target - env.target_lower) / span - 1.0
+    return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+class JointTracking(gym.Wrapper[FloatArray, Any, FloatArray, Any]):
+    """``info["joint_error_deg"]``: RMS joint-angle error against the reference, degrees."""
+
+    def __init__(self, env: gym.Env[FloatArray, Any], table: ReferenceTable | None) -> None:
+        super().__init__(env)
+        self.table = table
+
+    def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+        """Step and measure the tracking error."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self.table is not None:
+            u = cast(PredynEnv, self.env.unwrapped)
+            diff = u.data.qpos[7:] - self.table.joint_angles[self.table.at(u.step_count)]
+            info["joint_error_deg"] = math.degrees(math.sqrt(float(diff @ diff) / diff.size))
+        return obs, float(reward), terminated, truncated, info
+
+
+@dataclass
+class ScenarioSlot:
+    """A scenario's wrapped environment and its reference table."""
+
+    env: gym.Env[FloatArray, Any]
+    unwrapped: PredynEnv
+    table: ReferenceTable | None
+    actions: NDArray[np.float32] | None
+
+
+def make_scenario_env(
+    task: str,
+    scenario: Scenario,
+    observe_reference: bool,
+    reference_init: str = "first",
+    **common: Any,
+) -> ScenarioSlot:
+    """A scenario's environment with its wrappers.
+
+    :class:`TaskClock`, :class:`JointTracking` and, unless the policy observes the reference,
+    :class:`HideReference`.
+    """
+    frequency = common.get("control_frequency_hz", DEFAULT_CONTROL_FREQUENCY_HZ)
+    env = gym.make(
+        ENV_IDS[task],
+        max_episode_steps=episode_steps(get_task(task), frequency) + 1,  # TaskClock ends first
+        **env_options(scenario, reference_init, **common),
+    )
+    u = cast(PredynEnv, env.unwrapped)
+    table = None if u.reference is None else ReferenceTable(u.reference, u)
+    actions = None
+    if table is not None and u.config.actuation == "pd":
+        actions = reference_actions(u, table)
+    env = TaskClock(env)
+    env = JointTracking(env, table)
+    if not observe_reference:
+        env = HideReference(env)
+    return ScenarioSlot(env, u, table, actions)
+
+
+class ScenarioEnv(gym.Env[FloatArray, NDArray[np.float32]]):
+    """Draws a scenario at every reset and steps its environment (see the module docstring)."""
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(
+        self,
+        task: str,
+        scenarios: Sequence[Scenario],
+        observe_reference: bool = False,
+        reference_init: str = "first",
+        **common: Any,
+    ) -> None:
+        if not scenarios:
+            raise ValueError("give at least one scenario")
+        get_task(task)
+        self.task_name = task
+        self.scenarios = list(scenarios)
+        self._make = lambda s: make_scenario_env(
+            task, s, observe_reference, reference_init, **common
+        )
+        self._slots: dict[int, ScenarioSlot] = {}
+        self.index = 0
+        first = self.slot(0)
+        self.observation_space = first.env.observation_space
+        self.action_space = first.env.action_space
+
+    def slot(self, index: int) -> ScenarioSlot:
+        """The environment of scenario ``index`` (built on first use)."""
+        if index not in self._slots:
+            slot = self._make(self.scenarios[index])
+            if self._slots:
+                first = next(iter(self._slots.values()))
+                if slot.env.observation_space.shape != first.env.observation_space.shape:
+                    raise ValueError(
+                        f"scenario {self.scenarios[index].label or index} has observations of "
+                        f"shape {slot.env.observation_space.shape}, the others "
+                        f"{first.env.observation_space.shape}"
+                    )
+            self._slots[index] = slot
+        return self._slots[index]
+
+    @property
+    def current(self) -> ScenarioSlot:
+        """The scenario of the running episode."""
+        return self.slot(self.index)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[FloatArray, dict[str, Any]]:
+        """Draw a scenario and reset its environment."""
+        super().reset(seed=seed)
+        self.index = int(self.np_random.integers(0, len(self.scenarios)))
+        inner_seed = int(self.np_random.integers(0, 2**31 - 1))
+        obs, info = self.current.env.reset(seed=inner_seed, options=options)
+        info["scenario"] = self.scenarios[self.index].label or str(self.index)
+        return obs, info
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+        """Step the running scenario's environment."""
+        obs, reward, terminated, truncated, info = self.current.env.step(action)
+        return obs, float(reward), terminated, truncated, info
+
+    def close(self) -> None:
+        """Close every built environment."""
+        for slot in self._slots.values():
+            slot.env.close()
+        self._slots.clear()

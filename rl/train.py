@@ -1,0 +1,511 @@
+"""PPO (stable-baselines3) on a task's environment, imitating solver references.
+
+``train(config, out)`` writes into ``out``:
+
+- ``config.yaml``: the resolved :class:`~predyn.rl.config.TrainConfig`;
+- ``checkpoints/ppo_<steps>_steps.zip``: every ``checkpoint_every`` steps; a rerun of the
+  same command resumes from the newest one up to ``total_timesteps``;
+- ``tb/ppo_1/``: TensorBoard logs (SB3's ``rollout/``, ``train/``, ``time/`` scalars, and
+  ``predyn/fall_rate``, ``predyn/joint_error_deg`` of the episodes of each rollout);
+- ``episodes.csv``: one row per finished episode (steps so far, return, length, fell,
+  mean joint tracking error, scenario);
+- ``policy.zip`` (the final model, ``PPO.load``-able on its own: the observation normaliser is
+  part of the network) and ``policy.json`` (task, environment options, training figures).
+
+The policy network is an MLP per head (policy and value) behind a fixed observation
+normaliser (:class:`ObservationNormalizer`, mean and spread of a reference rollout). With
+``bc.episodes > 0`` the policy mean is first fitted to the reference actions
+(:func:`predyn.rl.scenarios.reference_actions`) at the states of reference rollouts with
+noise on the played actions (behaviour cloning); PPO then starts from it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import gymnasium as gym
+import numpy as np
+import torch
+import yaml
+from numpy.typing import NDArray
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import DummyVecEnv
+from torch import nn
+
+from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config, to_dict
+from predyn.rl.dataset import reference_samples
+from predyn.rl.scenarios import Scenario, ScenarioEnv, scenario_from_reference
+
+NORMALIZER_STD_FLOOR = 0.05
+"""Smallest spread of an observation entry in the normaliser (m, rad, rad/s...): entries that
+hardly vary in the normaliser's rollout are not blown up on new targets."""
+NORMALIZER_CLIP = 10.0
+"""Normalised observations are clipped to +-10."""
+CHECKPOINT_PREFIX = "ppo"
+POLICY_FILE = "policy.zip"
+POLICY_META = "policy.json"
+CONFIG_FILE = "config.yaml"
+RESUMABLE_CHANGES = ("total_timesteps", "checkpoint_every")
+"""Options a resumed run may change."""
+
+
+class ObservationNormalizer(BaseFeaturesExtractor):
+    """``clip((obs - mean) / std, -10, 10)`` with a fixed ``mean`` and ``std``.
+
+    Both are buffers of the network, saved with it, so a policy file runs on its own.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Box,
+        mean: Sequence[float],
+        std: Sequence[float],
+        clip: float = NORMALIZER_CLIP,
+    ) -> None:
+        size = int(observation_space.shape[0])
+        if len(mean) != size or len(std) != size:
+            raise ValueError(f"normaliser of {len(mean)} entries for observations of {size}")
+        super().__init__(observation_space, features_dim=size)
+        self.mean: torch.Tensor
+        self.std: torch.Tensor
+        self.register_buffer("mean", torch.tensor(np.asarray(mean), dtype=torch.float32))
+        self.register_buffer("std", torch.tensor(np.asarray(std), dtype=torch.float32))
+        self.clip = clip
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """Normalised observations."""
+        scaled = (observations - self.mean) / self.std
+        return torch.clamp(scaled, -self.clip, self.clip)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run did and wrote."""
+
+    out: Path
+    policy: Path
+    timesteps: int
+    """Environment steps of the model (all runs)."""
+    steps_this_run: int
+    seconds: float
+    """Wall time of PPO's learning in this run (rollouts and updates), s."""
+    episodes: list[dict[str, Any]]
+    """The rows of ``episodes.csv`` of this run."""
+    behaviour_cloning: dict[str, Any] | None
+    resumed_from: Path | None
+
+    @property
+    def steps_per_second(self) -> float:
+        """Environment steps per second of wall time, updates included."""
+        return self.steps_this_run / self.seconds if self.seconds > 0 else math.nan
+
+
+def training_scenarios(config: TrainConfig) -> list[Scenario]:
+    """The scenarios of a run: one per reference, else one per avatar (with the target box).
+
+    Raises:
+        InvalidTrainConfig: references given but none usable.
+    """
+    if config.references:
+        samples = list(reference_samples(config.references, config.include_unconverged))
+        if not samples:
+            raise InvalidTrainConfig(
+                f"references: no converged reference in {list(config.references)}; set "
+                "include_unconverged: true to imitate last iterates"
+            )
+        return [scenario_from_reference(str(s.reference), s.id) for s in samples]
+    target = None
+    if config.target_low is not None and config.target_high is not None:
+        target = {"low": config.target_low, "high": config.target_high}
+    return [Scenario(None, a, target, str(a)) for a in config.avatars]
+
+
+def env_common(config: TrainConfig) -> dict[str, Any]:
+    """Environment options shared by every scenario of a run."""
+    common: dict[str, Any] = {
+        "control_frequency_hz": config.control_frequency_hz,
+        "reset_noise_rad": config.reset_noise_rad,
+    }
+    if config.reward_scales is not None:
+        common["reward_scales"] = dict(config.reward_scales)
+    return common
+
+
+def make_scenario_env(config: TrainConfig, scenarios: Sequence[Scenario]) -> ScenarioEnv:
+    """A :class:`ScenarioEnv` of the run (reference-state initialisation as configured)."""
+    return ScenarioEnv(
+        config.task,
+        scenarios,
+        config.observe_reference,
+        "random" if config.reference_state_init else "first",
+        **env_common(config),
+    )
+
+
+def _hold_action(env: ScenarioEnv) -> NDArray[np.float32]:
+    u = env.current.unwrapped
+    a = 2.0 * (u.data.qpos[7:] - u.target_lower) / (u.target_upper - u.target_lower) - 1.0
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def _reference_action(env: ScenarioEnv) -> NDArray[np.float32] | None:
+    slot = env.current
+    if slot.actions is None:
+        return None
+    return slot.actions[min(slot.unwrapped.step_count, len(slot.actions) - 1)]
+
+
+def rollout_pairs(
+    env: ScenarioEnv, steps: int, noise: float, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
+    """Observations and reference actions along ``steps`` steps of reference actions.
+
+    The played action is the reference action plus Gaussian noise of ``noise``; where the
+    scenario has no reference, the servos hold the current posture and the label is that.
+    """
+    observations, labels = [], []
+    obs, _ = env.reset()
+    for _ in range(steps):
+        label = _reference_action(env)
+        if label is None:
+            label = _hold_action(env)
+        observations.append(obs)
+        labels.append(label)
+        played = np.clip(label + rng.normal(0.0, noise, label.shape), -1.0, 1.0)
+        obs, _, terminated, truncated, _ = env.step(played.astype(np.float32))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return np.asarray(observations), np.asarray(labels, dtype=np.float32)
+
+
+def observation_statistics(
+    config: TrainConfig, scenarios: Sequence[Scenario]
+) -> tuple[list[float], list[float], NDArray[np.float32]]:
+    """Mean and spread of the observations of a reference rollout, and its mean action.
+
+    Without a reference the servos hold the current posture. The played actions carry the
+    noise of ``bc.action_noise``, so the spread is that of the states a policy near the
+    reference visits.
+    """
+    env = make_scenario_env(config, scenarios)
+    env.reset(seed=config.seed + 1)
+    rng = np.random.default_rng(config.seed + 1)
+    obs, labels = rollout_pairs(env, max(config.normalizer_steps, 2), config.bc.action_noise, rng)
+    env.close()
+    mean = obs.mean(axis=0)
+    std = np.maximum(obs.std(axis=0), NORMALIZER_STD_FLOOR)
+    return mean.tolist(), std.tolist(), labels.mean(axis=0)
+
+
+def behaviour_cloning(
+    model: PPO,
+    config: TrainConfig,
+    scenarios: Sequence[Scenario],
+    progress: Callable[[str], object] = print,
+) -> dict[str, Any]:
+    """Fit the policy mean to reference actions (see the module docstring); figures."""
+    start = time.perf_counter()
+    env = make_scenario_env(config, scenarios)
+    env.reset(seed=config.seed + 2)
+    rng = np.random.default_rng(config.seed + 2)
+    observations, labels = [], []
+    for _ in range(config.bc.episodes):
+        obs, _ = env.reset()
+        done = False
+        while not done:
+            label = _reference_action(env)
+            if label is None:
+                break
+            observations.append(obs)
+            labels.append(label)
+            played = np.clip(label + rng.normal(0.0, config.bc.action_noise, label.shape), -1, 1)
+            obs, _, terminated, truncated, _ = env.step(played.astype(np.float32))
+            done = terminated or truncated
+    env.close()
+    if not observations:
+        raise InvalidTrainConfig("bc.episodes: behaviour cloning needs references to imitate")
+    policy = model.policy
+    policy.set_training_mode(True)
+    x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
+    y = torch.as_tensor(np.asarray(labels), dtype=torch.float32)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.bc.learning_rate)
+    generator = torch.Generator().manual_seed(config.seed)
+    loss_value = math.nan
+    for _ in range(config.bc.epochs):
+        order = torch.randperm(len(x), generator=generator)
+        total = 0.0
+        for begin in range(0, len(x), config.bc.batch_size):
+            index = order[begin : begin + config.bc.batch_size]
+            distribution = cast(DiagGaussianDistribution, policy.get_distribution(x[index]))
+            mean = distribution.distribution.mean
+            loss = torch.mean((mean - y[index]) ** 2)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * len(index)
+        loss_value = total / len(x)
+    policy.set_training_mode(False)
+    figures = {
+        "pairs": len(x),
+        "episodes": config.bc.episodes,
+        "final_mse": loss_value,
+        "seconds": time.perf_counter() - start,
+    }
+    progress(
+        f"behaviour cloning: {len(x)} pairs, {config.bc.epochs} epochs, mean squared action "
+        f"error {loss_value:.2e} ({figures['seconds']:.1f} s)"
+    )
+    return figures
+
+
+class EpisodeLog(BaseCallback):
+    """Writes ``episodes.csv`` and logs fall rate and joint tracking error to TensorBoard."""
+
+    FIELDS = ("timesteps", "return", "length", "fell", "joint_error_deg", "scenario")
+
+    def __init__(self, path: Path, progress: Callable[[str], object], every: int) -> None:
+        super().__init__()
+        self.path = path
+        self.progress = progress
+        self.every = every
+        self.rows: list[dict[str, Any]] = []
+        self._errors: list[list[float]] = []
+        self._batch: list[dict[str, Any]] = []
+        self._last_report = 0
+
+    def _on_training_start(self) -> None:
+        self._errors = [[] for _ in range(self.training_env.num_envs)]
+        if not self.path.exists():
+            with self.path.open("w", newline="") as f:
+                csv.writer(f).writerow(self.FIELDS)
+        self._last_report = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        infos = self.locals["infos"]
+        dones = self.locals["dones"]
+        for i, (info, done) in enumerate(zip(infos, dones, strict=True)):
+            if "joint_error_deg" in info:
+                self._errors[i].append(float(info["joint_error_deg"]))
+            if not done or "episode" not in info:
+                continue
+            errors = self._errors[i]
+            row = {
+                "timesteps": self.num_timesteps,
+                "return": float(info["episode"]["r"]),
+                "length": int(info["episode"]["l"]),
+                "fell": not info.get("TimeLimit.truncated", False),
+                "joint_error_deg": float(np.mean(errors)) if errors else math.nan,
+                "scenario": info.get("scenario", ""),
+            }
+            self._errors[i] = []
+            self.rows.append(row)
+            self._batch.append(row)
+            with self.path.open("a", newline="") as f:
+                csv.writer(f).writerow([row[k] for k in self.FIELDS])
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if not self._batch:
+            return
+        fell = float(np.mean([r["fell"] for r in self._batch]))
+        errors = [r["joint_error_deg"] for r in self._batch if math.isfinite(r["joint_error_deg"])]
+        error = float(np.mean(errors)) if errors else math.nan
+        returns = float(np.mean([r["return"] for r in self._batch]))
+        self.logger.record("predyn/fall_rate", fell)
+        if math.isfinite(error):
+            self.logger.record("predyn/joint_error_deg", error)
+        if self.num_timesteps - self._last_report >= self.every:
+            self.progress(
+                f"  {self.num_timesteps} steps: {len(self._batch)} episodes, mean return "
+                f"{returns:.2f}, falls {fell:.0%}"
+                + (f", joint error {error:.2f} deg" if math.isfinite(error) else "")
+            )
+            self._last_report = self.num_timesteps
+        self._batch = []
+
+
+def latest_checkpoint(out: Path) -> Path | None:
+    """The checkpoint of ``out`` with the most steps, if any."""
+    best, best_steps = None, -1
+    for path in (out / "checkpoints").glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+        match = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", path.name)
+        if match and int(match.group(1)) > best_steps:
+            best, best_steps = path, int(match.group(1))
+    return best
+
+
+def _check_resumable(out: Path, config: TrainConfig) -> None:
+    saved = yaml.safe_load((out / CONFIG_FILE).read_text())
+    current = to_dict(config)
+    changed = sorted(
+        k for k in current if k not in RESUMABLE_CHANGES and saved.get(k) != current[k]
+    )
+    if changed:
+        raise InvalidTrainConfig(
+            f"out: {out} holds a run with other {', '.join(changed)}; resume it with the same "
+            "options (only total_timesteps and checkpoint_every may change), or use another "
+            "folder"
+        )
+
+
+def policy_kwargs(config: TrainConfig, mean: list[float], std: list[float]) -> dict[str, Any]:
+    """Keyword arguments of SB3's ``MlpPolicy`` for the run."""
+    layers = list(config.ppo.net_arch)
+    return {
+        "features_extractor_class": ObservationNormalizer,
+        "features_extractor_kwargs": {"mean": mean, "std": std},
+        "net_arch": {"pi": layers, "vf": layers},
+        "activation_fn": nn.Tanh if config.ppo.activation == "tanh" else nn.ReLU,
+        "log_std_init": config.ppo.log_std_init,
+    }
+
+
+def train(
+    config: TrainConfig,
+    out: str | Path,
+    progress: Callable[[str], object] = print,
+    resume: bool = True,
+) -> TrainResult:
+    """Train (or resume training) a policy; see the module docstring for what is written.
+
+    Raises:
+        InvalidTrainConfig: a bad option, or ``out`` holding a run with other options.
+    """
+    torch.set_num_threads(config.torch_threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = latest_checkpoint(out) if resume else None
+    if checkpoint is not None and (out / CONFIG_FILE).exists():
+        _check_resumable(out, config)
+    (out / CONFIG_FILE).write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    scenarios = training_scenarios(config)
+    progress(
+        f"training {config.task}: {len(scenarios)} scenario(s), {config.n_envs} environment(s), "
+        f"{config.total_timesteps} steps, seed {config.seed}"
+    )
+
+    def make(rank: int) -> Callable[[], gym.Env[Any, Any]]:
+        return lambda: Monitor(make_scenario_env(config, scenarios))
+
+    vec = DummyVecEnv([make(i) for i in range(config.n_envs)])
+    vec.seed(config.seed)
+    tensorboard = str(out / "tb")
+    bc_figures = None
+    if checkpoint is not None:
+        progress(f"resuming from {checkpoint}")
+        model = PPO.load(checkpoint, env=vec, device="cpu", tensorboard_log=tensorboard)
+    else:
+        mean, std, initial_action = observation_statistics(config, scenarios)
+        p = config.ppo
+        model = PPO(
+            "MlpPolicy",
+            vec,
+            learning_rate=p.learning_rate,
+            n_steps=p.n_steps,
+            batch_size=p.batch_size,
+            n_epochs=p.n_epochs,
+            gamma=p.gamma,
+            gae_lambda=p.gae_lambda,
+            clip_range=p.clip_range,
+            ent_coef=p.ent_coef,
+            vf_coef=p.vf_coef,
+            max_grad_norm=p.max_grad_norm,
+            target_kl=p.target_kl,
+            policy_kwargs=policy_kwargs(config, mean, std),
+            tensorboard_log=tensorboard,
+            seed=config.seed,
+            device="cpu",
+            verbose=0,
+        )
+        if config.ppo.initial_action == "reference":
+            with torch.no_grad():
+                action_net = cast(nn.Linear, model.policy.action_net)
+                action_net.bias.copy_(torch.as_tensor(initial_action))
+        if config.bc.episodes > 0:
+            bc_figures = behaviour_cloning(model, config, scenarios, progress)
+    remaining = config.total_timesteps - model.num_timesteps
+    log = EpisodeLog(out / "episodes.csv", progress, every=max(config.total_timesteps // 10, 1))
+    start = time.perf_counter()
+    before = model.num_timesteps
+    if remaining > 0:
+        callbacks = [
+            CheckpointCallback(
+                save_freq=max(config.checkpoint_every // config.n_envs, 1),
+                save_path=str(out / "checkpoints"),
+                name_prefix=CHECKPOINT_PREFIX,
+            ),
+            log,
+        ]
+        model.learn(
+            remaining,
+            callback=callbacks,
+            reset_num_timesteps=checkpoint is None,
+            tb_log_name="ppo",
+        )
+        model.save(out / "checkpoints" / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip")
+    else:
+        progress(f"already trained to {model.num_timesteps} steps")
+    seconds = time.perf_counter() - start
+    steps_now = model.num_timesteps - before
+    policy_path = out / POLICY_FILE
+    model.save(policy_path)
+    result = TrainResult(
+        out, policy_path, model.num_timesteps, steps_now, seconds, log.rows, bc_figures, checkpoint
+    )
+    meta = {
+        "task": config.task,
+        "observe_reference": config.observe_reference,
+        "env_options": env_common(config),
+        "timesteps": model.num_timesteps,
+        "steps_per_second": result.steps_per_second if steps_now else None,
+        "behaviour_cloning": bc_figures,
+        "scenarios": [s.label for s in scenarios],
+        "config": to_dict(config),
+    }
+    (out / POLICY_META).write_text(json.dumps(meta, indent=2))
+    vec.close()
+    progress(
+        f"trained to {model.num_timesteps} steps ({steps_now} in {seconds:.0f} s, "
+        f"{result.steps_per_second:.0f} steps/s); policy {policy_path}"
+    )
+    return result
+
+
+def load_policy(path: str | Path) -> tuple[PPO, dict[str, Any]]:
+    """A trained policy and its ``policy.json`` (read from next to it).
+
+    Raises:
+        InvalidTrainConfig: no such file, or no ``policy.json`` beside it.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / POLICY_FILE
+    if not path.exists():
+        raise InvalidTrainConfig(f"policy: file {path} does not exist")
+    meta_path = path.with_suffix(".json")
+    if not meta_path.exists():
+        meta_path = path.with_name(POLICY_META)
+    if not meta_path.exists():
+        raise InvalidTrainConfig(
+            f"policy: no {path.with_suffix('.json').name} next to {path} (written by predyn train)"
+        )
+    meta = cast(dict[str, Any], json.loads(meta_path.read_text()))
+    model = PPO.load(path, device="cpu")
+    return model, meta
+
+
+def config_from_file(path: str | Path) -> TrainConfig:
+    """The configuration a run folder was trained with."""
+    return load_train_config(Path(path) / CONFIG_FILE)

@@ -1,0 +1,64 @@
+"""The dataset, train and eval subcommands: help, clear errors, exit codes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from predyn.cli import main
+
+
+@pytest.mark.parametrize("command", ["dataset", "train", "eval"])
+def test_help(command):
+    result = subprocess.run(
+        [sys.executable, "-m", "predyn", command, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    assert f"usage: predyn {command}" in result.stdout
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["dataset", "aim", "--out", "x", "--grid", "0", "1", "1"], "use a whole number >= 1"),
+        (["dataset", "prone", "--out", "x"], "invalid choice: 'prone'"),
+        (["dataset", "aim", "--out", "x", "--grid", "1", "1", "1", "--samples", "3"],
+         "not allowed with argument"),
+        (["train", "aim", "--set", "learning_rate"], "is not KEY=VALUE"),
+        (["train", "swim"], "invalid choice: 'swim'"),
+        (["eval", "aim", "--references", "x"], "--policy"),
+    ],
+)
+def test_bad_arguments_exit_2_with_a_message(argv, words, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    assert words in capsys.readouterr().err
+
+
+def test_bad_values_exit_2_naming_them(tmp_path, capsys):
+    argv = ["train", "aim", "--out", str(tmp_path / "run"), "--set", "ppo.learnin_rate=1e-4"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "ppo.learnin_rate: unknown key" in err and "learning_rate" in err
+    assert "Traceback" not in err
+    assert main(["train", "aim", "--references", str(tmp_path / "none.npz")]) == 2
+    assert "neither a dataset folder nor a reference file" in capsys.readouterr().err
+    missing = str(tmp_path / "none.zip")
+    assert main(["eval", "aim", "--policy", missing, "--references", "x"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    box = ["--low", "12", "0", "1", "--high", "8", "0", "1"]
+    assert main(["dataset", "aim", "--out", str(tmp_path / "d"), *box]) == 2
+    assert "not a box" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_eval_refuses_a_policy_of_another_task(tiny_run, held_out_reference, capsys):
+    argv = ["eval", "kneel", "--policy", str(tiny_run.policy), "--references", held_out_reference]
+    assert main(argv) == 2
+    assert "trained for 'aim', not 'kneel'" in capsys.readouterr().err

@@ -1,0 +1,134 @@
+"""Reference datasets: planning, warm starts from neighbours, resuming, Ray tasks."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from predyn.envs.reference import load_reference
+from predyn.rl.dataset import (
+    InvalidDataset,
+    build_dataset,
+    grid_targets,
+    load_dataset,
+    plan_samples,
+)
+
+QUICK_SOLVER = {"n_nodes": 3, "n_control": 4, "max_iter": 15}
+"""A real but tiny solve: 15 IPOPT iterations (it stops unconverged, in about 8 s)."""
+
+
+def test_grid_and_random_plans():
+    grid = plan_samples((8, -2, 1.2), (12, 2, 1.6), grid=(2, 3, 1), avatars=("santos", "sophia"))
+    assert len(grid) == 12 and [s.id for s in grid[:2]] == ["0000", "0001"]
+    assert {s.avatar for s in grid} == {"santos", "sophia"}
+    assert (8.0, -2.0, 1.4) in [s.target for s in grid]
+    sample = plan_samples((8, -2, 1.2), (12, 2, 1.6), samples=5, avatars=("santos",), seed=3)
+    again = plan_samples((8, -2, 1.2), (12, 2, 1.6), samples=5, avatars=("santos",), seed=3)
+    assert sample == again
+    points = np.array([s.target for s in sample])
+    assert np.all(points >= [8, -2, 1.2]) and np.all(points <= [12, 2, 1.6])
+    assert grid_targets((0, 0, 0), (1, 1, 1), (1, 1, 1)) == [(0.5, 0.5, 0.5)]
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"grid": (0, 1, 1)}, "counts >= 1"),
+        ({"grid": (1, 1, 1), "samples": 3}, "either a grid"),
+        ({}, "either a grid"),
+        ({"samples": 2, "avatars": ()}, "at least one avatar"),
+    ],
+)
+def test_bad_plans_are_refused(kwargs, words):
+    with pytest.raises(InvalidDataset, match=words):
+        plan_samples((8, -2, 1.2), (12, 2, 1.6), **kwargs)
+
+
+def test_tasks_without_solver_and_bad_options_are_refused(tmp_path):
+    plan = plan_samples((10, 0, 1.4), (10, 0, 1.4), grid=(1, 1, 1))
+    with pytest.raises(InvalidDataset, match="prone.*no solver"):
+        build_dataset(tmp_path, "prone", plan)
+    with pytest.raises(InvalidDataset, match="tol.*allowed: n_nodes"):
+        build_dataset(tmp_path, "aim", plan, {"tol": 1e-3})
+
+
+@pytest.mark.slow
+def test_neighbours_warm_start_each_other(aim_dataset):
+    samples = load_dataset(aim_dataset)
+    first, second = samples
+    assert first.report["warm_from"] is None and second.report["warm_from"] == "0000"
+    assert second.report["iterations"] < first.report["iterations"]
+    for s in samples:
+        reference = load_reference(s.reference)
+        np.testing.assert_allclose(reference.target, s.target)
+        assert s.report["aim_error_deg"] < 0.05 and s.report["wall_seconds"] > 0
+    manifest = json.loads((aim_dataset / "manifest.json").read_text())
+    assert manifest["task"] == "aim" and len(manifest["samples"]) == 2
+    assert all(v["success"] for v in manifest["status"].values())
+
+
+class Interrupt(KeyboardInterrupt):
+    pass
+
+
+@pytest.mark.slow
+def test_an_interrupted_dataset_resumes(tmp_path):
+    plan = plan_samples((10, -1, 1.45), (10, 1, 1.45), grid=(1, 2, 1))
+    seen: list[str] = []
+
+    def interrupt_second_solve(line: str) -> None:
+        seen.append(line)
+        if "solving with IPOPT" in line and any(x.startswith("sample 0001") for x in seen):
+            raise Interrupt  # Ctrl-C during the second solve
+
+    with pytest.raises(Interrupt):
+        build_dataset(tmp_path, "aim", plan, QUICK_SOLVER, progress=interrupt_second_solve)
+    finished = tmp_path / "samples" / "0000" / "report.json"
+    assert finished.exists() and not (tmp_path / "samples" / "0001").exists()
+    stamp = finished.stat().st_mtime_ns
+    # A run killed while writing the second sample leaves its partial folder behind.
+    partial = tmp_path / "samples" / "0001.partial"
+    partial.mkdir()
+    (partial / "reference.npz").write_bytes(b"half a file")
+
+    lines: list[str] = []
+    result = build_dataset(tmp_path, "aim", plan, QUICK_SOLVER, progress=lines.append)
+    assert (result.solved, result.skipped, result.total) == (1, 1, 2)
+    assert any("redoing interrupted sample 0001" in line for line in lines)
+    assert any("1 finished, 1 to solve" in line for line in lines)
+    assert any(line.startswith("[2/2] 0001") for line in lines)
+    assert finished.stat().st_mtime_ns == stamp  # the finished sample was not solved again
+    assert not partial.exists()
+    samples = load_dataset(tmp_path, include_unconverged=True)
+    assert [s.id for s in samples] == ["0000", "0001"]
+    assert load_dataset(tmp_path) == []  # 15 iterations do not converge
+    load_reference(samples[1].reference)
+
+    again: list[str] = []
+    assert build_dataset(tmp_path, "aim", plan, QUICK_SOLVER, progress=again.append).solved == 0
+    other = plan_samples((10, -1, 1.45), (10, 1, 1.45), grid=(1, 3, 1))
+    with pytest.raises(InvalidDataset, match="another samples"):
+        build_dataset(tmp_path, "aim", other, QUICK_SOLVER)
+
+
+@pytest.mark.slow
+def test_samples_run_as_ray_tasks(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        plan = plan_samples((10, 0.5, 1.45), (10, 0.5, 1.45), grid=(1, 1, 1))
+        lines: list[str] = []
+        result = build_dataset(
+            tmp_path, "aim", plan, QUICK_SOLVER, address="local", progress=lines.append
+        )
+    finally:
+        ray.shutdown()
+    assert result.solved == 1
+    assert any("Ray cluster: 1 CPUs" in line for line in lines)
+    (sample,) = load_dataset(tmp_path, include_unconverged=True)
+    assert sample.report["worker_pid"] != os.getpid()  # solved in a Ray worker process
+    assert load_reference(sample.reference).task == "aim"

@@ -1,0 +1,60 @@
+"""Evaluation: a policy against the solver on held-out targets."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from predyn.rl.evaluate import FIGURES, InvalidEvaluation, evaluate
+
+
+@pytest.mark.slow
+def test_eval_writes_every_figure_for_policy_and_solver(tmp_path, tiny_run, held_out_reference):
+    lines: list[str] = []
+    result = evaluate(tiny_run.policy, [held_out_reference], tmp_path, progress=lines.append)
+    written = json.loads((tmp_path / "eval.json").read_text())
+    assert written["task"] == "aim" and len(written["targets"]) == 1
+    assert written["references_are"] == "held-out"
+    row = written["targets"][0]
+    assert row["target"] == [10.0, 1.0, 1.45]
+    for who in ("policy", "solver"):
+        for figure in FIGURES:
+            assert figure in row[who], (who, figure)
+            assert figure in written["mean"][who], (who, figure)
+    solver, policy = row["solver"], row["policy"]
+    assert solver["aim_error_deg"] < 0.1 and solver["fell"] == 0 and solver["joint_error_deg"] == 0
+    assert solver["infeasible_contact_share"] == 0 and solver["min_ncm_margin_m"] > 0
+    assert solver["effort"] > 0 and solver["wall_seconds"] > 1
+    assert policy["effort"] > 0 and 0 <= policy["infeasible_contact_share"] <= 1
+    assert policy["wall_seconds"] > policy["policy_seconds"] > 0
+    assert set(written["goals"]) == {
+        "aim_error_deg",
+        "effort_ratio",
+        "speedup",
+        "joint_error_deg",
+        "no_fall_share",
+    }
+    assert result["mean"]["policy"]["fell"] == policy["fell"]
+    for name in ("metrics.png", "joints.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert (tmp_path / "side_by_side.rrd").stat().st_size > 10_000
+    assert any(line.lstrip().startswith("mean") for line in lines)  # the table on screen
+    assert any("goal speedup" in line for line in lines)
+
+
+@pytest.mark.slow
+def test_eval_from_the_task_start_and_bad_options(
+    tmp_path, tiny_run, held_out_reference, training_reference
+):
+    result = evaluate(
+        tiny_run.policy, [held_out_reference], tmp_path, start="task", record=False,
+        progress=lambda _: None,
+    )
+    assert result["start"] == "task" and not (tmp_path / "side_by_side.rrd").exists()
+    training = evaluate(
+        tiny_run.policy, [training_reference], tmp_path, record=False, progress=lambda _: None
+    )
+    assert training["references_are"] == "training"
+    with pytest.raises(InvalidEvaluation, match="start: 'middle'"):
+        evaluate(tiny_run.policy, [held_out_reference], tmp_path, start="middle")

@@ -1,0 +1,101 @@
+"""Training environments: reference-state initialisation, hidden reference, reference actions."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import predyn  # noqa: F401
+from predyn.envs.env_config import InvalidEnvOption
+from predyn.rl.scenarios import (
+    Scenario,
+    ScenarioEnv,
+    make_scenario_env,
+    scenario_from_reference,
+)
+
+
+def test_reference_init_option_is_validated(training_reference):
+    with pytest.raises(InvalidEnvOption, match="reference_init.*'first', 'random'"):
+        gym.make("predyn/Aim-v0", reference=training_reference, reference_init="middle")
+
+
+def test_random_reference_frames_start_episodes(training_reference):
+    env = gym.make(
+        "predyn/Aim-v0", reference=training_reference, reference_init="random", reset_noise_rad=0
+    )
+    u = env.unwrapped
+    starts = set()
+    for seed in range(8):
+        env.reset(seed=seed)
+        starts.add(u.step_count)
+        np.testing.assert_allclose(u.time_s, u.step_count * u.config.control_dt)
+        np.testing.assert_allclose(u.data.qpos, u._ref_qpos[u.step_count])
+    assert len(starts) > 4 and max(starts) < round(u.task.duration_s / u.config.control_dt)
+    first = gym.make("predyn/Aim-v0", reference=training_reference)
+    first.reset(seed=0)
+    assert first.unwrapped.step_count == 0  # the default is unchanged
+
+
+def test_hidden_reference_gives_the_layout_of_an_env_without_one(training_reference):
+    slot = make_scenario_env("aim", scenario_from_reference(training_reference), False)
+    plain = gym.make("predyn/Aim-v0")
+    assert slot.env.observation_space.shape == plain.observation_space.shape
+    shown = make_scenario_env("aim", scenario_from_reference(training_reference), True)
+    assert shown.env.observation_space.shape[0] > plain.observation_space.shape[0]
+
+
+def test_task_clock_ends_episodes_started_late(training_reference):
+    slot = make_scenario_env(
+        "aim", scenario_from_reference(training_reference), False, "random",
+        control_frequency_hz=25,
+    )
+    slot.env.reset(seed=1)
+    start = slot.unwrapped.step_count
+    steps = 0
+    while True:
+        action = slot.actions[slot.unwrapped.step_count]
+        _, _, terminated, truncated, info = slot.env.step(action)
+        steps += 1
+        if terminated or truncated:
+            break
+    assert truncated and not terminated
+    assert start + steps == round(1.5 * 25)  # the task's second and the 0.5 s hold at 25 Hz
+
+
+@pytest.mark.slow
+def test_reference_actions_reproduce_the_reference(training_reference):
+    """The PD servos fed the inverted reference torques stay on the reference."""
+    slot = make_scenario_env(
+        "aim", scenario_from_reference(training_reference), False, reset_noise_rad=0.0
+    )
+    slot.env.reset(seed=0)
+    errors = []
+    while True:
+        action = slot.actions[slot.unwrapped.step_count]
+        _, _, terminated, truncated, info = slot.env.step(action)
+        errors.append(info["joint_error_deg"])
+        if terminated or truncated:
+            break
+    assert truncated and not terminated
+    assert np.mean(errors) < 1.0 and max(errors) < 2.0
+    assert info["aim_error_deg"] < 10.0
+
+
+def test_scenarios_are_drawn_per_reset(training_reference, held_out_reference):
+    scenarios = [
+        scenario_from_reference(training_reference, "a"),
+        scenario_from_reference(held_out_reference, "b"),
+    ]
+    env = ScenarioEnv("aim", scenarios, control_frequency_hz=50)
+    drawn = {env.reset(seed=s)[1]["scenario"] for s in range(6)}
+    assert drawn == {"a", "b"}
+    targets = {tuple(env.slot(i).unwrapped.target.round(3)) for i in range(2)}
+    assert targets == {(10.0, -1.0, 1.45), (10.0, 1.0, 1.45)}
+    avatars = ScenarioEnv("prone", [Scenario(None, "santos"), Scenario(None, "sophia")])
+    masses = set()
+    for seed in range(6):
+        avatars.reset(seed=seed)
+        masses.add(avatars.current.unwrapped.config.avatar.mass_kg)
+    assert masses == {78.0, 60.0}

@@ -1,0 +1,162 @@
+"""Training: configuration, a real PPO loop whose return rises, checkpoints and resuming, BC."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from predyn.rl.config import (
+    InvalidTrainConfig,
+    PPOConfig,
+    TrainConfig,
+    load_train_config,
+    nest,
+)
+from predyn.rl.train import latest_checkpoint, load_policy, train
+
+
+def test_named_configs_load_and_override_defaults():
+    for task in ("aim", "kneel", "prone"):
+        config = load_train_config(task)
+        assert config.task == task and isinstance(config.ppo, PPOConfig)
+    aim = load_train_config("aim", {"ppo.learning_rate": 1e-4, "seed": 3})
+    assert aim.ppo.learning_rate == 1e-4 and aim.seed == 3
+    assert aim.ppo.n_epochs == PPOConfig().n_epochs  # not in the YAML: the default
+    assert aim.control_frequency_hz == 50.0 and TrainConfig().control_frequency_hz == 100.0
+    assert load_train_config("kneel").include_unconverged
+    prone = load_train_config("prone")
+    assert prone.references == () and len(prone.avatars) == 4
+    assert nest({"ppo.n_steps": 8, "bc": {"episodes": 2}}) == {
+        "ppo": {"n_steps": 8},
+        "bc": {"episodes": 2},
+    }
+
+
+@pytest.mark.parametrize(
+    "overrides, words",
+    [
+        ({"ppo.learnin_rate": 1.0}, "ppo.learnin_rate: unknown key; allowed keys of ppo: "),
+        ({"totl_timesteps": 5}, "totl_timesteps: unknown key; allowed keys: task, references"),
+        ({"ppo.activation": "relu6"}, "ppo.activation: 'relu6' is not allowed; expected 'tanh'"),
+        ({"total_timesteps": "many"}, "total_timesteps: 'many' is not allowed; expected int"),
+        ({"seed": 1.5}, "seed: 1.5 is not allowed"),
+        ({"target_low": [1, 2]}, "target_low: \\[1, 2\\] is not allowed; expected a list of 3"),
+        ({"target_low": [8, 0, 1]}, "give both corners"),
+        ({"reward_scales": {"pose": 1, "speed": 2}}, "unknown terms \\['speed'\\]"),
+        ({"task": "swim"}, "task: 'swim' is not allowed; tasks: aim, kneel, prone"),
+        ({"ppo.n_steps": 0}, "ppo.n_steps: 0 is not allowed"),
+        ({"ppo": 3}, "ppo: expected a mapping"),
+    ],
+)
+def test_bad_options_name_the_key_and_what_is_allowed(overrides, words):
+    with pytest.raises(InvalidTrainConfig, match=words):
+        load_train_config("aim", overrides)
+
+
+def test_bad_yaml_files_are_refused(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("ppo:\n  clip: 0.1\n")
+    with pytest.raises(InvalidTrainConfig, match="ppo.clip: unknown key.*clip_range"):
+        load_train_config(path)
+    with pytest.raises(InvalidTrainConfig, match="no training configuration 'nothing'.*aim"):
+        load_train_config("nothing")
+
+
+@pytest.mark.slow
+def test_ppo_return_rises(tmp_path, training_reference):
+    """From mid-range servo targets the avatar collapses at once; PPO learns to stay up longer.
+
+    A survival bonus of 1 per step makes the return a measure of that (three seeds of this
+    budget gave +40 to +75 % from the first to the last quarter of the episodes).
+    """
+    config = tiny_config(
+        training_reference,
+        control_frequency_hz=25,
+        total_timesteps=3072,
+        checkpoint_every=100_000,
+        reward_scales={"effort": -1e-6, "discomfort": -1e-6, "ncm_violation": -0.05, "alive": 1.0},
+        ppo={
+            "n_steps": 256,
+            "batch_size": 64,
+            "n_epochs": 10,
+            "learning_rate": 1e-3,
+            "log_std_init": -1.0,
+            "initial_action": "zero",
+        },
+    )
+    result = train(config, tmp_path, progress=lambda _: None)
+    rows = result.episodes
+    quarter = len(rows) // 4
+    assert quarter >= 20
+    first = np.mean([r["return"] for r in rows[:quarter]])
+    last = np.mean([r["return"] for r in rows[-quarter:]])
+    assert last > 1.2 * first, (first, last)
+    assert np.mean([r["length"] for r in rows[-quarter:]]) > np.mean(
+        [r["length"] for r in rows[:quarter]]
+    )
+    assert result.timesteps >= 3072 and result.steps_per_second > 0
+
+
+@pytest.mark.slow
+def test_checkpoints_logs_and_resume(tmp_path, tiny_run, training_reference):
+    out = tiny_run.out
+    for name in ("config.yaml", "episodes.csv", "policy.zip", "policy.json"):
+        assert (out / name).exists(), name
+    assert list((out / "tb").rglob("events.out.tfevents.*")), "no TensorBoard event file"
+    first = latest_checkpoint(out)
+    assert first is not None and first.name == "ppo_512_steps.zip"
+    rows_before = len(list(csv.DictReader((out / "episodes.csv").open())))
+
+    resumed_dir = tmp_path / "resumed"
+    resumed_dir.mkdir()
+    for name in ("config.yaml", "episodes.csv"):
+        (resumed_dir / name).write_bytes((out / name).read_bytes())
+    (resumed_dir / "checkpoints").mkdir()
+    (resumed_dir / "checkpoints" / first.name).write_bytes(first.read_bytes())
+    lines: list[str] = []
+    result = train(
+        tiny_config(training_reference, total_timesteps=1024), resumed_dir, progress=lines.append
+    )
+    assert result.resumed_from is not None and result.resumed_from.name == first.name
+    assert any("resuming from" in line for line in lines)
+    assert result.timesteps == 1024 and result.steps_this_run == 512
+    assert latest_checkpoint(resumed_dir).name == "ppo_1024_steps.zip"
+    rows_after = list(csv.DictReader((resumed_dir / "episodes.csv").open()))
+    assert len(rows_after) > rows_before and int(rows_after[-1]["timesteps"]) > 512
+    with pytest.raises(InvalidTrainConfig, match="other seed"):
+        train(tiny_config(training_reference, total_timesteps=2048, seed=7), resumed_dir)
+
+
+@pytest.mark.slow
+def test_seeds_make_runs_repeatable(tmp_path, tiny_run, training_reference):
+    again = train(tiny_config(training_reference), tmp_path, progress=lambda _: None)
+    returns = [r["return"] for r in tiny_run.episodes]
+    assert [r["return"] for r in again.episodes] == pytest.approx(returns)
+
+
+@pytest.mark.slow
+def test_behaviour_cloning_fits_the_reference_actions(tmp_path, training_reference):
+    from predyn.rl.scenarios import make_scenario_env, scenario_from_reference
+
+    config = tiny_config(
+        training_reference,
+        total_timesteps=1,
+        bc={"episodes": 3, "epochs": 40, "action_noise": 0.05},
+        ppo={**{"n_steps": 64, "batch_size": 64, "n_epochs": 1}, "learning_rate": 1e-9},
+    )
+    result = train(config, tmp_path, progress=lambda _: None)
+    figures = result.behaviour_cloning
+    assert figures is not None and figures["pairs"] > 100 and figures["final_mse"] < 1e-3
+    model, meta = load_policy(result.policy)
+    assert meta["behaviour_cloning"]["pairs"] == figures["pairs"]
+    slot = make_scenario_env(
+        "aim", scenario_from_reference(training_reference), False, **meta["env_options"]
+    )
+    obs, _ = slot.env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    error = float(np.sqrt(np.mean((action - slot.actions[0]) ** 2)))
+    assert error < 0.05 and math.isfinite(error)
