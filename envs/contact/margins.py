@@ -89,6 +89,27 @@ class StabilityMargins(NamedTuple):
         return self.as_array()[4:]
 
 
+def _well_conditioned_inverses(mats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of a stack of 6x6 bases (m, 6, 6), and which are usable, (m,).
+
+    A basis is usable when it is invertible and its 1-norm condition number is at most
+    ``MAP_CONDITION_LIMIT``; unusable ones get zeros (singular) or their poor inverse.
+    """
+    ok = np.ones(len(mats), dtype=bool)
+    try:
+        binv = np.linalg.inv(mats)
+    except np.linalg.LinAlgError:
+        binv = np.zeros_like(mats)
+        for r in range(len(mats)):
+            try:
+                binv[r] = np.linalg.inv(mats[r])
+            except np.linalg.LinAlgError:
+                ok[r] = False
+    cond = np.abs(mats).sum(axis=2).max(axis=1) * np.abs(binv).sum(axis=2).max(axis=1)
+    ok &= np.isfinite(cond) & (cond <= MAP_CONDITION_LIMIT)
+    return binv, ok
+
+
 class _MarginLP:
     """The ten margin LPs of one structure of areas, in vertex (generator) form.
 
@@ -373,18 +394,7 @@ class _MarginLP:
         Also whether each basis is dual feasible and well conditioned, (m,).
         """
         mats = np.moveaxis(self.ext[:, bases], 0, 1)  # (m, 6, 6)
-        ok = np.ones(len(ks), dtype=bool)
-        try:
-            binv = np.linalg.inv(mats)
-        except np.linalg.LinAlgError:
-            binv = np.zeros_like(mats)
-            for r in range(len(ks)):
-                try:
-                    binv[r] = np.linalg.inv(mats[r])
-                except np.linalg.LinAlgError:
-                    ok[r] = False
-        cond = np.abs(mats).sum(axis=2).max(axis=1) * np.abs(binv).sum(axis=2).max(axis=1)
-        ok &= np.isfinite(cond) & (cond <= MAP_CONDITION_LIMIT)
+        binv, ok = _well_conditioned_inverses(mats)
         duals = self.costs[ks, None] * binv[:, 5]  # (m, 6)
         reduced = -(duals @ self.rays)  # (m, N)
         ok &= reduced.min(axis=1) >= -DUAL_TOLERANCE * (1.0 + np.abs(duals).max(axis=1))
@@ -433,18 +443,7 @@ class _MarginLP:
         columns[:, :5] = self.facet_rays[facets]
         columns[:, 5] = self.n_rays + ks
         mats = np.moveaxis(self.ext[:, columns], 0, 1)  # (m, 6, 6)
-        good = np.ones(len(ks), dtype=bool)
-        try:
-            binv = np.linalg.inv(mats)
-        except np.linalg.LinAlgError:
-            binv = np.zeros_like(mats)
-            for r in range(len(ks)):
-                try:
-                    binv[r] = np.linalg.inv(mats[r])
-                except np.linalg.LinAlgError:
-                    good[r] = False
-        cond = np.abs(mats).sum(axis=2).max(axis=1) * np.abs(binv).sum(axis=2).max(axis=1)
-        good &= np.isfinite(cond) & (cond <= MAP_CONDITION_LIMIT)
+        binv, good = _well_conditioned_inverses(mats)
         self.pool_binv[facets, ks] = binv
         self.pool_known[facets, ks] = True
         self.pool_good[facets, ks] = good

@@ -878,11 +878,7 @@ class _ActiveSetMap:
         nx, k = a.shape[1], 6 + len(active)
         if k > nx:
             return None
-        a_act = a[np.concatenate((_BALANCE_ROWS, active + 6))]  # (k, nx)
-        kkt = np.zeros((nx + k, nx + k))
-        kkt[:nx, :nx] = p
-        kkt[:nx, nx:] = a_act.T
-        kkt[nx:, :nx] = a_act
+        kkt = _kkt_matrix(p, a, active)
         rhs = np.zeros((nx + k, 7))
         rhs[nx : nx + 6, :6] = _EYE6
         rhs[:nx, 6] = -q
@@ -1088,6 +1084,21 @@ def _inverse(mat: np.ndarray) -> np.ndarray | None:
     return inv if info == 0 else None
 
 
+def _kkt_matrix(p: np.ndarray, a: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """KKT matrix ``[[P, A_act^T], [A_act, 0]]`` of the balance rows and the ``active`` rows.
+
+    ``p`` (nx, nx), ``a`` (6 + k, nx); ``active`` indexes ``a[6:]``.
+    """
+    nx = a.shape[1]
+    a_act = a[np.concatenate((_BALANCE_ROWS, active + 6))]  # (k, nx)
+    k = a_act.shape[0]
+    kkt = np.zeros((nx + k, nx + k))
+    kkt[:nx, :nx] = p
+    kkt[:nx, nx:] = a_act.T
+    kkt[nx:, :nx] = a_act
+    return kkt
+
+
 def _kkt_point(
     p: np.ndarray, q: np.ndarray, a: np.ndarray, active: np.ndarray, rhs: np.ndarray
 ) -> np.ndarray | None:
@@ -1100,11 +1111,7 @@ def _kkt_point(
     nx, k = a.shape[1], 6 + len(active)
     if k > nx:
         return None
-    a_act = a[np.concatenate((_BALANCE_ROWS, active + 6))]  # (k, nx)
-    kkt = np.zeros((nx + k, nx + k))
-    kkt[:nx, :nx] = p
-    kkt[:nx, nx:] = a_act.T
-    kkt[nx:, :nx] = a_act
+    kkt = _kkt_matrix(p, a, active)
     b = np.zeros(nx + k)
     b[:nx] = -q
     b[nx : nx + 6] = rhs
