@@ -69,10 +69,27 @@ def balance_rows(areas: Sequence[ContactArea], ref: np.ndarray, length: float) -
 def scaled_rhs(
     ige_wrench: np.ndarray, about: np.ndarray, ref: np.ndarray, force: float, length: float
 ) -> np.ndarray:
-    """Right-hand side ``-ige`` of the balance rows (IGE moved to ``ref``), scaled, (6,)."""
-    ige = np.asarray(ige_wrench, dtype=float)
-    moment = ige[3:] + np.cross(np.asarray(about, dtype=float) - ref, ige[:3])
-    return -np.concatenate([ige[:3] / force, moment / (force * length)])
+    """Right-hand side ``-ige`` of the balance rows (IGE moved to ``ref``), scaled, (6,).
+
+    ``M_ref = M + (about - ref) x F``; forces over ``force``, moments over ``force * length``.
+    Written component by component (any 6- and 3-sequences): it runs on every environment step.
+    """
+    fx, fy, fz, mx, my, mz = ige_wrench
+    ax, ay, az = about
+    rx, ry, rz = ref
+    dx, dy, dz = ax - rx, ay - ry, az - rz
+    k_force = -1.0 / force
+    k_moment = k_force / length
+    return np.array(
+        [
+            fx * k_force,
+            fy * k_force,
+            fz * k_force,
+            (mx + dy * fz - dz * fy) * k_moment,
+            (my + dz * fx - dx * fz) * k_moment,
+            (mz + dx * fy - dy * fx) * k_moment,
+        ]
+    )
 
 
 def to_world_wrenches(

@@ -620,20 +620,7 @@ def margin_array(
                 _CACHE.popitem(last=False)
         _LAST[0] = lp
     lp.set_pose(areas, about_v)
-    # -ige moved to the structure's reference point and scaled (see scaled_rhs).
-    ax, ay, az = (about_v - lp.ref).tolist()
-    k_force = -1.0 / force
-    k_moment = k_force / lp.length
-    rhs = np.array(
-        [
-            fx * k_force,
-            fy * k_force,
-            fz * k_force,
-            (mx + ay * fz - az * fy) * k_moment,
-            (my + az * fx - ax * fz) * k_moment,
-            (mz + ax * fy - ay * fx) * k_moment,
-        ]
-    )
+    rhs = scaled_rhs((fx, fy, fz, mx, my, mz), about_v.tolist(), lp.ref.tolist(), force, lp.length)
     return lp.solve(rhs, force)
 
 

@@ -65,6 +65,7 @@ from predyn.envs.contact.constraints import (
     area_rows,
     fill_balance,
     length_scale,
+    scaled_rhs,
     variable_scale,
 )
 from predyn.envs.contact.highs import HIGHS, colwise, new_highs
@@ -400,19 +401,10 @@ def repartition(
     p_changed = _objective_terms(struct, force_scale, com_v, tau_v, jac_v, a_changed)
     if a_changed or p_changed:
         struct.factor = None
-    # IGE moment moved to the structure's reference point: M_ref = M + (about - ref) x F.
     rx, ry, rz = struct.ref_list
-    dx, dy, dz = ax - rx, ay - ry, az - rz
-    k_force = -1.0 / force_scale
-    k_moment = k_force / struct.length
-    rhs = [
-        fx * k_force,
-        fy * k_force,
-        fz * k_force,
-        (mx + dy * fz - dz * fy) * k_moment,
-        (my + dz * fx - dx * fz) * k_moment,
-        (mz + dx * fy - dy * fx) * k_moment,
-    ]
+    rhs = scaled_rhs(
+        (fx, fy, fz, mx, my, mz), (ax, ay, az), struct.ref_list, force_scale, struct.length
+    )
     struct.lower[:6] = rhs
     struct.upper[:6] = rhs
     rhs_v = struct.lower[:6]
