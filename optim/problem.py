@@ -550,9 +550,7 @@ class PredictiveProblem:
         cfg = self.config
         pose = self.poses[-1]
         rear, _ = pose["rifle_rear_sight"]
-        front, _ = pose["rifle_front_sight"]
-        radius = self.human.rifle.spec.sight_radius
-        d = (front - rear) / radius  # unit: the rifle is rigid
+        d = self._bore(pose)
         u = self.p - rear
         u = u / ca.norm_2(u)
         eye, _ = pose["right_eye"]
@@ -561,11 +559,9 @@ class PredictiveProblem:
         off_line = e - along * d
         butt, _ = pose["rifle_butt"]
         pocket, _ = pose["right_shoulder_pocket"]
-        grasp, hand_rot = pose["left_grasp"]
+        grasp, _ = pose["left_grasp"]
         guard, _ = pose["rifle_handguard"]
-        _, palm_rot = pose["left_palm_area"]
         _, head_rot = pose["cyclopean_eye"]
-        palm_out = -palm_rot[:, 2]  # e3 points into the hand; the palm faces -e3
         return [
             Constraint(
                 "target on the sight line",
@@ -600,13 +596,7 @@ class PredictiveProblem:
                 np.array([0.0]),
                 np.array([cfg.hand_at_handguard_m**2]),
             ),
-            Constraint("left palm up", palm_out[2], np.array([0.5]), np.array([1.0])),
-            Constraint(
-                "left hand across the rifle",
-                ca.dot(hand_rot[:, 2], d),
-                np.array([-0.35]),
-                np.array([0.35]),
-            ),
+            *self._left_hand_rows(pose, d, ""),
             Constraint(
                 "look along the rifle", ca.dot(head_rot[:, 0], d), np.array([0.8]), np.array([1.0])
             ),
@@ -620,12 +610,8 @@ class PredictiveProblem:
         looking forward.
         """
         pose = self.poses[k]
-        rear, _ = pose["rifle_rear_sight"]
-        front, _ = pose["rifle_front_sight"]
-        d = (front - rear) / self.human.rifle.spec.sight_radius
-        grasp, hand_rot = pose["left_grasp"]
+        grasp, _ = pose["left_grasp"]
         guard, _ = pose["rifle_handguard"]
-        _, palm_rot = pose["left_palm_area"]
         _, head_rot = pose["cyclopean_eye"]
         return [
             Constraint(
@@ -634,20 +620,35 @@ class PredictiveProblem:
                 np.array([0.0]),
                 np.array([HAND_ON_RIFLE_M**2]),
             ),
-            Constraint(
-                f"left palm almost up, node {k}", -palm_rot[2, 2], np.array([0.5]), np.array([1.0])
-            ),
-            Constraint(
-                f"left hand across the rifle, node {k}",
-                ca.dot(hand_rot[:, 2], d),
-                np.array([-0.35]),
-                np.array([0.35]),
-            ),
+            *self._left_hand_rows(pose, self._bore(pose), f", node {k}"),
             Constraint(
                 f"look forward, node {k}",
                 ca.vertcat(head_rot[2, 2], head_rot[2, 0]),
                 np.array([0.7, -LOOK_FORWARD_MAX_SIN]),
                 np.array([1.0, LOOK_FORWARD_MAX_SIN]),
+            ),
+        ]
+
+    def _bore(self, pose: dict[str, tuple[Any, Any]]) -> Any:
+        """Unit vector from the rear to the front sight (the rifle is rigid)."""
+        rear, _ = pose["rifle_rear_sight"]
+        front, _ = pose["rifle_front_sight"]
+        return (front - rear) / self.human.rifle.spec.sight_radius
+
+    def _left_hand_rows(
+        self, pose: dict[str, tuple[Any, Any]], bore: Any, suffix: str
+    ) -> list[Constraint]:
+        """Left palm almost up and the left hand across the rifle (tables 5.4, 5.5)."""
+        _, hand_rot = pose["left_grasp"]
+        _, palm_rot = pose["left_palm_area"]
+        palm_out = -palm_rot[:, 2]  # e3 points into the hand; the palm faces -e3
+        return [
+            Constraint(f"left palm up{suffix}", palm_out[2], np.array([0.5]), np.array([1.0])),
+            Constraint(
+                f"left hand across the rifle{suffix}",
+                ca.dot(hand_rot[:, 2], bore),
+                np.array([-0.35]),
+                np.array([0.35]),
             ),
         ]
 
