@@ -1,20 +1,54 @@
-"""Going prone from standing (seed sec. 6.4-6.5, table 4.2, table 6.4; rifle attachment type 2).
+"""Stand, go prone and aim while prone (seed ch. 6: sec. 6.3-6.11, tables 4.2, 6.1-6.11).
 
-The contact schedule of table 4.2, stage by stage: (a) both feet flat; (b) the heels lift, the
-feet rest on their middles and toes; (c) the knees come down beside the feet; (d) the feet are
-on their toes, with both knees and the rifle butt; (e), (f) both knees only; (g) the knees and
-the left hand (wrist); (h) the knees, the left hand and the right elbow. The seed's two
-subtasks have seven time grid points each (table 6.4), stage (d) closing the first and opening
-the second, so the motion has 13 grid points evenly spread over the duration; each stage holds
-from half a grid interval before its first point to half an interval after its last one.
-The seed's ``LeftWrist`` GRF point is the left palm area here.
+**Going prone** (:data:`PRONE`, the schedule of table 4.2 stage by stage): (a) both feet flat;
+(b) the heels lift, the feet rest on their balls and toes; (c) the knees come down beside the
+feet; (d) the feet are on their toes, with both knees and the rifle butt; (e), (f) both knees
+only; (g) the knees and the left hand (wrist); (h) the knees, the left hand and the right
+elbow. The seed's two subtasks have seven time grid points each (table 6.4), stage (d) closing
+the first and opening the second, so the motion has 13 grid points evenly spread over the
+duration; each stage holds from half a grid interval before its first point to half an
+interval after its last one. The seed's ``LeftWrist`` GRF point is the left palm area here.
+With the heels up the feet rest on their balls: the seed's GRF points ``LeftMiddle`` and
+``RightMiddle`` with a support hull from the front of the sole (``MiddleOuter``) to the toe
+tips (figure 6.1 (b), (c)) are the toe areas here (ball of the foot to the toe tips); the
+middle areas could only lie flat with the heels nearly down.
+The right hand holds the narrow part of the stock (attachment type 2, table 6.8) throughout.
 
-The seed does not print the duration of the motion; 3.0 s is an assumption (the two subtasks
-of figure 6.1 at about 1.5 s each). The right hand holds the narrow part of the stock
-(attachment type 2, table 6.8) throughout, and there is no aiming at the end.
+The solver takes going prone as the seed's two optimisation problems (tables 6.2, 6.3):
+:data:`GOING_PRONE_1` (stages (a)-(d), ending static with the rifle butt down) and
+:data:`GOING_PRONE_2` (stages (d)-(h)), the second starting at rest where the first ends, so
+position, velocity and acceleration are continuous where they meet.
+
+**Aim while prone** (:data:`AIM_PRONE`, tables 6.7, 6.9-6.11): one problem in three parts with
+the rifle attachment switching from type 2 (right hand on the stock) to type 3 (left hand on
+the barrel) to type 1 (right hand on the pistol grip); where it switches the rifle does not
+move (continuity of rifle motion, sec. 6.9). Part 1: the left hand leaves the ground while the
+hips come down, and the left elbow lands; part 2: the left hand carries the rifle while the
+right hand moves from the stock to the pistol grip; part 3: the rifle is shouldered and aimed,
+ending static. The knees stay where going prone put them, the right elbow stays down
+throughout (the "right elbow static" of table 6.9), the left one from the end of part 1.
+
+Assumed where the seed does not print it: the durations (3.0 s of going prone, the two
+subtasks of figure 6.1 at about 1.5 s each; 2.4 s of aiming while prone), the hips on the
+ground from part 1 on (the prone firing position lies on the front of the pelvis), and the
+share of each part (0.35, 0.30, 0.35).
 """
 
+import math
+
 from predyn.envs.tasks.spec import ContactPhase, TaskSpec
+
+PRONE_TURN_DEG = 30.0
+"""The firer stands facing the target and turns this far to his right before going prone
+(seed sec. 6.2, step 1), deg."""
+PRONE_TARGET_M = (
+    10.0 * math.cos(math.radians(PRONE_TURN_DEG)),
+    10.0 * math.sin(math.radians(PRONE_TURN_DEG)),
+    0.3,
+)
+"""Default target of the stand-to-prone-to-aim task, world frame, m: 10 m out, 0.3 m up and
+:data:`PRONE_TURN_DEG` to the left of the standing heading (+x), so that the standing start is
+the firer already turned to his right."""
 
 GRID_POINTS = 13
 """Time grid points of the two subtasks of table 6.4 together (stage (d) is shared)."""
@@ -26,11 +60,19 @@ def _share(grid_point: float) -> float:
 
 
 _FEET_FLAT = ("left_sole", "left_toe", "right_sole", "right_toe")
-_FEET_HEELS_UP = ("left_middle", "left_toe", "right_middle", "right_toe")
+_FEET_HEELS_UP = ("left_toe", "right_toe")
 _KNEES = ("left_knee", "right_knee")
+_HIPS = ("left_hip", "right_hip")
 
 PRONE_ATTACHMENT = 2
 """Rifle attachment of seed table 6.8 used while going prone: the right hand on the stock."""
+
+PRONE_COLLISIONS = (
+    ("left_leg", "right_leg"),
+    ("rifle_fore", "head"),
+    ("rifle_fore", "torso"),
+)
+"""Legs apart; the barrel and handguard clear of the head and the torso (sec. 6.10)."""
 
 PRONE = TaskSpec(
     name="prone",
@@ -53,8 +95,69 @@ PRONE = TaskSpec(
         ),
     ),
     aim=False,
-    default_target=(10.0, 0.0, 0.3),
+    default_target=PRONE_TARGET_M,
     start="standing",
+    attachment=PRONE_ATTACHMENT,
+    collisions=PRONE_COLLISIONS,
+    foot_area="left_toe",
     n_control=12,
     n_nodes=25,
 )
+
+GOING_PRONE_1 = PRONE.part(
+    (0.0, 0.5),
+    "going_prone_1",
+    description="Going prone, problem 1 (table 6.2): down on both knees, rifle butt down.",
+    left_hand_on_rifle=(_share(3.5) / 0.5, 1.0),  # from stage (c): the knees down
+    look_forward=(0.0, 1.0),
+    n_control=11,
+    n_nodes=11,
+)
+"""Stages (a)-(d), looking forward; the left hand under the barrel once the knees are down
+(from the standing start, left arm down, it has stages (a) and (b) to get there)."""
+
+GOING_PRONE_2 = PRONE.part(
+    (0.5, 1.0),
+    "going_prone_2",
+    description="Going prone, problem 2 (table 6.3): left hand, then right elbow down.",
+    start="given",
+    look_forward=(0.0, 1.0),
+    n_control=11,
+    n_nodes=11,
+)
+"""Stages (d)-(h), from the end of problem 1; the left hand lets go of the barrel (stage 4)."""
+
+AIM_PRONE = TaskSpec(
+    name="aim_prone",
+    description="Aim while prone (tables 6.7, 6.9-6.11): the rifle from hand to hand, aim.",
+    duration_s=2.4,
+    phases=(
+        ContactPhase(0.0, 0.1, (*_KNEES, "left_palm", "right_elbow"), "1: left hand down", 2),
+        ContactPhase(
+            0.1, 0.35, (*_KNEES, *_HIPS, "right_elbow"), "1-2: left hand up, hips down", 2
+        ),
+        ContactPhase(
+            0.35, 0.65, (*_KNEES, *_HIPS, "right_elbow", "left_elbow"), "2-3: left hand holds", 3
+        ),
+        ContactPhase(
+            0.65, 1.0, (*_KNEES, *_HIPS, "right_elbow", "left_elbow"), "3-4: grip and aim", 1
+        ),
+    ),
+    aim=True,
+    look_forward=(0.0, 1.0),
+    collisions=(
+        ("rifle_fore", "head"),
+        ("rifle_fore", "torso"),
+        ("rifle_fore", "right_forearm"),
+        ("left_leg", "right_leg"),
+    ),
+    dense_collision=(0.3, 1.0),
+    default_target=PRONE_TARGET_M,
+    start="given",
+    body_line=("pelvis", "thorax_upper"),
+    n_control=13,
+    n_nodes=13,
+)
+
+STAND_PRONE_AIM = (GOING_PRONE_1, GOING_PRONE_2, AIM_PRONE)
+"""The parts of ``predyn solve prone``, solved in order, each starting where the last ends."""

@@ -27,6 +27,8 @@ class ContactPhase:
     areas: tuple[str, ...]
     label: str = ""
     """The seed's name of the stage, e.g. ``"(b) left foot only"``."""
+    attachment: int | None = None
+    """Rifle attachment type of seed table 6.8 in this phase; ``None`` takes the task's."""
 
 
 @dataclass(frozen=True)
@@ -56,14 +58,30 @@ class TaskSpec:
     rifle), its palm almost upward and across the rifle, head upright and looking forward (the
     "throughout the motion" rows of tables 5.4 and 5.5). From a standing start (rifle in the
     right hand, left arm down) they begin when the first contact phase ends."""
+    left_hand_on_rifle: tuple[float, float] | None = None
+    """Share interval in which the left hand holds the handguard, palm up and across the rifle
+    (as in :attr:`hands_and_head_throughout`, but for a part of the motion)."""
+    look_forward: tuple[float, float] | None = None
+    """Share interval in which the head stays upright and looks forward."""
+    attachment: int | None = None
+    """Rifle attachment type of seed table 6.8 (1 pistol grip, 2 stock, 3 barrel) for phases
+    that do not name their own; ``None`` keeps the rifle the avatar is given."""
     collisions: tuple[tuple[str, str], ...] = ()
     """Pairs of collision groups kept apart at every node (seed appendix A; the group names are
     those of :mod:`predyn.optim.collision`, e.g. ``("left_leg", "right_leg")``)."""
+    dense_collision: tuple[float, float] | None = None
+    """Share interval where collisions are likely: there the clearances are also checked
+    midway between the nodes (seed sec. 6.10)."""
     foot_area: str = "left_sole"
     """The area whose direction on the ground gives the natural point of aim angle."""
     start: str = "standing"
     """``standing``: the motion starts from the standing posture (only the heading is free);
-    ``free``: the start posture is predicted too (static, with the first phase's contacts)."""
+    ``free``: the start posture is predicted too (static, with the first phase's contacts);
+    ``given``: the motion starts, at rest, from a posture given to the solver (the end of
+    the previous part of a longer motion)."""
+    body_line: tuple[str, str] | None = None
+    """Two bodies whose horizontal line is the body line of the natural point of aim angle
+    (seed sec. 6.12, prone); ``None`` measures it along :attr:`foot_area` instead."""
     n_control: int = 8
     n_nodes: int = 16
 
@@ -84,13 +102,61 @@ class TaskSpec:
             n_nodes=3,
         )
 
-    def areas_at(self, share: float) -> tuple[str, ...]:
-        """Areas on the ground at a time share in [0, 1] (phases are half-open but the last)."""
+    def part(self, span: tuple[float, float], name: str, **changes: object) -> TaskSpec:
+        """The stretch ``span = (start, end)`` of this task (shares) as a task of its own.
+
+        Its phases are the ones overlapping the stretch, clipped and rescaled to ``[0, 1]``;
+        the duration shrinks in proportion; ``changes`` replace further fields.
+        """
+        start, end = span
+        if not 0.0 <= start < end <= 1.0:
+            raise InvalidTask(f"{self.name}: part [{start}, {end}] is not inside [0, 1]")
+        length = end - start
+        phases = tuple(
+            replace(
+                p,
+                start=max(0.0, (p.start - start) / length),
+                end=min(1.0, (p.end - start) / length),
+            )
+            for p in self.phases
+            if p.end > start + 1e-9 and p.start < end - 1e-9
+        )
+        fields: dict[str, object] = {
+            "name": name,
+            "duration_s": self.duration_s * length,
+            "phases": phases,
+        }
+        fields.update(changes)
+        return replace(self, **fields)  # type: ignore[arg-type]
+
+    def hold_intervals(self) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
+        """Share intervals of the left hand on the rifle and of looking forward.
+
+        :attr:`hands_and_head_throughout` sets both: from the start, or, from a standing start
+        (rifle in the right hand, left arm down), from the end of the first contact phase.
+        """
+        hand, head = self.left_hand_on_rifle, self.look_forward
+        if self.hands_and_head_throughout:
+            first = self.phases[0].end if self.start == "standing" else 0.0
+            hand = hand or (first, 1.0)
+            head = head or (first, 1.0)
+        return hand, head
+
+    def attachment_at(self, share: float) -> int | None:
+        """Rifle attachment type at a time share (the phase's, else the task's)."""
+        return self.phase_at(share).attachment or self.attachment
+
+    def phase_at(self, share: float) -> ContactPhase:
+        """The contact phase at a time share in [0, 1] (half-open but the last)."""
         for i, phase in enumerate(self.phases):
             last = i == len(self.phases) - 1
             if phase.start <= share < phase.end or (last and share <= phase.end):
-                return phase.areas
+                return phase
         raise InvalidTask(f"{self.name}: no contact phase covers t/T = {share:.3f}")
+
+    def areas_at(self, share: float) -> tuple[str, ...]:
+        """Areas on the ground at a time share in [0, 1] (phases are half-open but the last)."""
+        return self.phase_at(share).areas
 
     def all_areas(self) -> tuple[str, ...]:
         """Every area that is on the ground at some time, in first-use order."""
