@@ -25,6 +25,34 @@ from predyn.envs.human.rifle import Rifle
 from predyn.envs.human.skeleton import BodyPlan
 
 RIFLE_BODY = "rifle"
+GROUND_SITES = (
+    "right_heel_outer",
+    "right_heel_inner",
+    "left_heel_outer",
+    "left_heel_inner",
+    "right_toe_outer",
+    "right_toe_inner",
+    "left_toe_outer",
+    "left_toe_inner",
+    "right_knee",
+    "left_knee",
+    "right_elbow",
+    "left_elbow",
+    "right_grasp",
+    "left_grasp",
+    "rifle_muzzle",
+    "rifle_butt",
+    "head_top",
+    "right_hip",
+    "left_hip",
+    "right_shoulder_pocket",
+    "left_shoulder_pocket",
+)
+"""Sites kept at or above the ground at every node of a predicted motion (and in the IK
+postures)."""
+ROUNDED_CONTACT_CONE_DEG = 35.0
+"""How far from vertical the normal of a rounded contact area (knee, elbow, hip, rifle butt)
+may tilt while it is on the ground."""
 
 
 class BodyContactArea(NamedTuple):

@@ -22,14 +22,20 @@ The named postures follow the seed: aiming while standing (sec. 5.3, the marksma
 principles: left hand under the barrel, stock in the shoulder pocket, grip of the right hand,
 cheek to stock weld, sight alignment) and aiming while kneeling (sec. 5.4: left foot in place,
 right knee down, triceps on the left knee, ball of the right foot on the ground, buttock on
-the heel, aim; contact points of table 5.1, frame (d): LeftMiddle, RightKnee, RightToe).
+the heel, aim; contact points of table 5.1, frame (d): LeftMiddle, RightKnee, RightToe), and
+the end postures of the stand-to-prone-to-aim task (ch. 6): kneeling on both knees with the
+rifle butt planted (table 6.2), low on the knees, the left palm and the right elbow (table
+6.3), and aiming prone on both elbows (table 6.11). Rounded contact areas (knees, elbows, hips,
+rifle butt) keep their normal within a cone of the vertical (:class:`SiteAxisCone`); ground
+clearance and the rifle's distance from the body are one-sided goals (:class:`HeightBounds`,
+:class:`PointsApart`).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import mujoco
@@ -37,8 +43,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
+from predyn.envs.human.contact_areas import GROUND_SITES, ROUNDED_CONTACT_CONE_DEG
 from predyn.envs.human.joints import JOINT_INDEX
 from predyn.envs.human.model import HumanModel
+from predyn.envs.tasks.prone import PRONE_TARGET_M
 
 FloatArray = NDArray[np.float64]
 
@@ -255,6 +263,29 @@ class PointDistance(Task):
         return float(abs(self.residual(model, data)[0][0]))
 
 
+def _world_axis(model: mujoco.MjModel, data: mujoco.MjData, site: str, body: str,
+                axis: tuple[float, float, float]) -> tuple[FloatArray, FloatArray]:
+    """World direction ``R a`` of an axis fixed to a site and its Jacobian.
+
+    The axis is in the site frame, or in ``body``'s frame if ``body`` is given; the Jacobian is
+    with respect to ``qvel``: ``(3,)``, ``(3, nv)``.
+    """
+    jacr = np.zeros((3, model.nv))
+    if body:
+        bid = _body_id(model, body)
+        rot = data.xmat[bid].reshape(3, 3)
+        mujoco.mj_jacBody(model, data, None, jacr, bid)
+    else:
+        sid = _site_id(model, site)
+        rot = data.site_xmat[sid].reshape(3, 3)
+        mujoco.mj_jacSite(model, data, None, jacr, sid)
+    world = rot @ np.asarray(axis, dtype=float)
+    # d(R a)/dt = omega x (R a) = -[R a]_x omega.
+    skew = np.array([[0.0, -world[2], world[1]], [world[2], 0.0, -world[0]],
+                     [-world[1], world[0], 0.0]])
+    return world, -skew @ jacr  # (3,), (3, nv)
+
+
 @dataclass(frozen=True)
 class SiteAxis(Task):
     """A site's axis (in the site frame) along a world direction: ``R a = d``.
@@ -273,20 +304,7 @@ class SiteAxis(Task):
 
     def _world_axis(self, model: mujoco.MjModel,
                     data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
-        jacr = np.zeros((3, model.nv))
-        if self.body:
-            bid = _body_id(model, self.body)
-            rot = data.xmat[bid].reshape(3, 3)
-            mujoco.mj_jacBody(model, data, None, jacr, bid)
-        else:
-            sid = _site_id(model, self.site)
-            rot = data.site_xmat[sid].reshape(3, 3)
-            mujoco.mj_jacSite(model, data, None, jacr, sid)
-        axis = rot @ np.asarray(self.axis, dtype=float)
-        # d(R a)/dt = omega x (R a) = -[R a]_x omega.
-        skew = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                         [-axis[1], axis[0], 0.0]])
-        return axis, -skew @ jacr  # (3,), (3, nv)
+        return _world_axis(model, data, self.site, self.body, self.axis)
 
     def residual(self, model: mujoco.MjModel,
                  data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
@@ -380,6 +398,105 @@ class CenterOfMassOver(Task):
     def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
         """Horizontal distance, m."""
         return float(np.linalg.norm(self.residual(model, data)[0]))
+
+
+@dataclass(frozen=True)
+class SiteAxisCone(Task):
+    """A site's axis within a cone about a world direction: a one-sided goal.
+
+    The axis is in the site frame, or in ``body``'s frame if ``body`` is given. Residual
+    ``max(0, cos(half_angle) - (R a) . d)``, zero inside the cone; used for rounded contact
+    areas (knee, elbow, hip, rifle butt), whose normal need not be exactly vertical.
+    """
+
+    site: str = ""
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    half_angle_deg: float = 35.0
+    body: str = ""
+
+    def residual(self, model: mujoco.MjModel,
+                 data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
+        """How far the cosine of the angle falls short of the cone's, ``(1,)``."""
+        axis, jac = _world_axis(model, data, self.site, self.body, self.axis)
+        d = np.asarray(self.direction, dtype=float)
+        d = d / np.linalg.norm(d)
+        shortfall = float(np.cos(np.radians(self.half_angle_deg)) - axis @ d)
+        if shortfall <= 0.0:
+            return np.zeros(1), np.zeros((1, model.nv))
+        return np.array([shortfall]), -(d @ jac)[None, :]
+
+    def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
+        """Angle of the axis beyond the cone's half angle, deg (0 inside)."""
+        axis, _ = _world_axis(model, data, self.site, self.body, self.axis)
+        return max(0.0, _angle_deg(axis, np.asarray(self.direction, dtype=float))
+                   - self.half_angle_deg)
+
+
+@dataclass(frozen=True)
+class HeightBounds(Task):
+    """Points of the model between two heights (world ``z``): one-sided goals, zero within.
+
+    Residual per point ``min(z - lower, 0) + max(z - upper, 0)``, ``(n,)``; e.g. ``lower = 0``
+    keeps points out of the ground, ``upper`` keeps the pelvis low.
+    """
+
+    points: tuple[PointRef, ...] = ()
+    lower: float = -np.inf
+    upper: float = np.inf
+
+    def residual(self, model: mujoco.MjModel,
+                 data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
+        """Depth below ``lower`` (negative) or height above ``upper`` of each point."""
+        if not self.points:
+            raise InvalidTask(f"{self.name}: give at least one point")
+        r = np.zeros(len(self.points))
+        jac = np.zeros((len(self.points), model.nv))  # (n, nv)
+        for i, point in enumerate(self.points):
+            pos, jp = point_jacobian(model, data, point)
+            excess = min(pos[2] - self.lower, 0.0) + max(pos[2] - self.upper, 0.0)
+            if excess != 0.0:
+                r[i], jac[i] = excess, jp[2]
+        return r, jac
+
+    def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
+        """Largest distance of a point outside the bounds, m."""
+        return float(np.max(np.abs(self.residual(model, data)[0])))
+
+
+@dataclass(frozen=True)
+class PointsApart(Task):
+    """Each point of ``points`` at least ``distance`` from each point of ``others``.
+
+    One-sided goals, zero when apart: a crude collision avoidance, spheres about ``others``.
+    Residual per pair ``max(0, distance - |p - q|)``, ``(n m,)``.
+    """
+
+    points: tuple[PointRef, ...] = ()
+    others: tuple[PointRef, ...] = ()
+    distance: float = 0.0
+
+    def residual(self, model: mujoco.MjModel,
+                 data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
+        """How far each pair is inside ``distance``, m."""
+        if not self.points or not self.others:
+            raise InvalidTask(f"{self.name}: give points and others")
+        pj = [point_jacobian(model, data, p) for p in self.points]
+        qj = [point_jacobian(model, data, q) for q in self.others]
+        r = np.zeros(len(pj) * len(qj))
+        jac = np.zeros((len(r), model.nv))  # (n m, nv)
+        for i, (p, jp) in enumerate(pj):
+            for j, (q, jq) in enumerate(qj):
+                gap = self.distance - float(np.linalg.norm(p - q))
+                if gap > 0.0:
+                    u, _ = _unit(p - q)
+                    r[i * len(qj) + j] = gap
+                    jac[i * len(qj) + j] = -u @ (jp - jq)
+        return r, jac
+
+    def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
+        """Largest shortfall of a distance, m."""
+        return float(np.max(self.residual(model, data)[0]))
 
 
 class IKResult(NamedTuple):
@@ -674,11 +791,20 @@ def _stance_to_world(xy: tuple[float, float], heading_deg: float, k: float) -> t
     return (float(p[0]), float(p[1]))
 
 
-def _root_qpos(human: HumanModel, height_m: float, yaw_deg: float) -> FloatArray:
+def _root_qpos(human: HumanModel, height_m: float, yaw_deg: float,
+               pitch_deg: float = 0.0) -> FloatArray:
+    """Standing ``qpos`` with the pelvis at ``height_m``, headed ``yaw_deg``, pitched forward.
+
+    The pitch ``pitch_deg`` turns the pelvis about its own lateral axis, after the yaw.
+    """
     q = human.standing_qpos()
-    a = np.radians(yaw_deg)
+    a, b = np.radians(yaw_deg), np.radians(pitch_deg)
+    yaw = np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
+    pitch = np.array([np.cos(b / 2), 0.0, np.sin(b / 2), 0.0])
+    quat = np.empty(4)
+    mujoco.mju_mulQuat(quat, yaw, pitch)
     q[2] = height_m
-    q[3:7] = (np.cos(a / 2), 0.0, 0.0, np.sin(a / 2))
+    q[3:7] = quat
     return q
 
 
@@ -813,3 +939,497 @@ def kneeling_aim(human: HumanModel,
                  target: tuple[float, float, float] = KNEELING_TARGET_M) -> FloatArray:
     """``qpos`` of aiming while kneeling at ``target`` (world, m): see :func:`kneeling_aim_pose`."""
     return kneeling_aim_pose(human, target).qpos
+
+
+# --- Going prone and aiming while prone (seed ch. 6) ----------------------------------------
+
+GOING_PRONE_HEADING_DEG = 0.0
+"""Heading of the pelvis while kneeling on both knees: that of the standing start, deg."""
+PRONE_BODY_ANGLE_DEG = -30.0
+"""Initial guess of the heading of the body line (the pelvis's long axis, toward the head)
+while lying, from the bearing of the target, deg, counter-clockwise positive seen from above.
+Negative: the head end points to the right of the target and the legs trail to the left of the
+line of fire, as for a right-handed firer. The field manual's 30 deg; the seed predicts about
+54 deg as the most comfortable (sec. 6.12)."""
+FLAT_AREA_SUFFIXES = ("_sole_area", "_heel_area", "_middle_area", "_toe_area", "_palm_area")
+"""Contact areas that lie flat on the ground (normal vertical); the others are rounded."""
+CLEARANCE_SITES = (*GROUND_SITES, "cyclopean_eye")
+"""Sites kept at or above the ground in the prone postures: the motion problem's ground check
+plus the eyes and the shoulders."""
+TRUNK_CLEAR_BODIES = ("pelvis", "abdomen_lower", "abdomen_upper", "thorax_lower",
+                      "thorax_upper")
+"""Bodies whose shape's front is also kept out of the ground."""
+CHIN_OFFSET_M = (0.06, 0.0, -0.09)
+"""The chin from the centre of the head's shape, in the head frame, m (scaled by stature)."""
+RIFLE_CLEAR_BODIES = ("head", "thorax_upper", "thorax_lower", "abdomen_upper")
+"""Bodies the rifle is kept out of while it is carried by the stock (spheres about the centres
+of their shapes)."""
+RIFLE_CLEARANCE_SITES = ("rifle_butt", "rifle_handguard", "rifle_rear_sight",
+                         "rifle_front_sight", "rifle_muzzle")
+"""Points of the rifle kept clear of those bodies."""
+RIFLE_CLEARANCE_M = 0.20
+"""Least distance of those rifle points from those centres, m: about the trunk's half width
+plus the rifle's."""
+PRONE_GUIDE_WEIGHT = 0.1
+"""Weight of the placement guides of the prone postures (knees, palm, elbow, kneeling
+heading)."""
+BODY_LINE_WEIGHT = 0.5
+"""Weight of the heading of the body line in the lying postures."""
+PRONE_SOFT_WEIGHT = 0.3
+"""Weight of the soft goals of the prone postures (buttocks on the heels, left hand at the
+handguard, pelvis low, rifle up and forward)."""
+LOOK_FORWARD_WEIGHT = 0.1
+"""Weight of looking forward (the face along the heading)."""
+
+# Kneeling on both knees, the rifle butt planted (end of going-prone problem 1, table 6.2).
+BOTH_KNEES_M = (0.40, 0.02)
+"""Where each knee goes down, (forward, outward) of the ball of the foot on its side in the
+kneeling heading frame, m: about a shank length ahead, the foot standing on its toes."""
+RIFLE_BUTT_AHEAD_M = 0.40
+"""How far the rifle butt goes down ahead of the right knee toward the target, m ("well out to
+his front on a line connecting the target and his right knee", field manual step 3)."""
+BOTH_KNEES_PELVIS_M = (0.20, 0.0, 0.40)
+"""Initial pelvis position: (forward, left) of the midpoint of the balls of the feet, and
+height, m."""
+BOTH_KNEES_PELVIS_PITCH_DEG = 30.0
+"""Initial forward lean of the pelvis, deg."""
+
+# Low on the knees, left hand and right elbow (end of going-prone problem 2, table 6.3).
+SUPPORT_LEFT_PALM_M = (1.25, 0.20)
+"""Where the left palm goes down, (forward, left) of the midpoint of the knees in the
+body-line frame, m."""
+SUPPORT_RIGHT_ELBOW_M = (0.95, -0.20)
+"""Where the right elbow goes down, same frame, m."""
+SUPPORT_PELVIS_M = (0.40, 0.0, 0.22)
+"""Initial pelvis position: (forward, left) of the midpoint of the knees, and height, m."""
+SUPPORT_PELVIS_PITCH_DEG = 70.0
+"""Initial forward lean of the pelvis, deg."""
+SUPPORT_RIFLE_ELEVATION_DEG = 60.0
+"""Elevation of the rifle's bore, held up and forward by the stock, deg (a soft goal): with the
+forearm on the ground the thumb, and with it the bore, points up; a flatter rifle would put its
+butt in the ground."""
+SUPPORT_BUTT_HEIGHT_M = 0.03
+"""Least height of the rifle butt, lifted off the ground after kneeling (figure 6.1 (e)-(h)
+puts no ground force on it), m."""
+SUPPORT_PELVIS_MAX_HEIGHT_M = 0.35
+"""Highest pelvis origin (the hip joint centres) of the lowered hip, m (a soft bound)."""
+
+# Lying prone and aiming (end of aim while prone, table 6.11).
+PRONE_PELVIS_M = (0.45, 0.0, 0.12)
+"""Initial pelvis position: (forward, left) of the midpoint of the knees, and height, m."""
+PRONE_PELVIS_PITCH_DEG = 65.0
+"""Initial forward lean of the pelvis (90: lying flat), deg."""
+
+BOTH_KNEES_DEG: dict[str, float] = {
+    "right_hip_flexion": 40.0, "left_hip_flexion": 40.0,
+    "right_knee_flexion": 145.0, "left_knee_flexion": 145.0,
+    "right_ankle_dorsiflexion": -10.0, "left_ankle_dorsiflexion": -10.0,
+    "right_toe_flexion": -80.0, "left_toe_flexion": -80.0,
+    "lumbar_flexion": 15.0, "thoracolumbar_flexion": 15.0, "lower_thoracic_flexion": 10.0,
+    "right_shoulder_flexion": 60.0, "right_elbow_flexion": 20.0,
+    "left_shoulder_flexion": 50.0, "left_elbow_flexion": 40.0,
+    "left_forearm_pronation": -60.0,
+    "lower_neck_flexion": -20.0, "upper_neck_flexion": -15.0,
+}
+"""Initial guess and rest posture of kneeling on both knees with the rifle butt planted, deg."""
+
+PRONE_SUPPORT_DEG: dict[str, float] = {
+    "right_hip_flexion": 20.0, "left_hip_flexion": 20.0,
+    "right_knee_flexion": 60.0, "left_knee_flexion": 60.0,
+    "right_ankle_dorsiflexion": -40.0, "left_ankle_dorsiflexion": -40.0,
+    "lumbar_flexion": 5.0, "thoracolumbar_flexion": 5.0,
+    "right_shoulder_flexion": 70.0, "right_shoulder_abduction": 10.0,
+    "right_elbow_flexion": 90.0, "right_wrist_radial_deviation": -25.0,
+    "left_shoulder_flexion": 115.0, "left_elbow_flexion": 10.0,
+    "left_forearm_pronation": 70.0, "left_wrist_flexion": -40.0,
+    "lower_neck_flexion": -20.0, "upper_neck_flexion": -20.0,
+}
+"""Initial guess and rest posture of the low support on the knees, the left hand and the right
+elbow, deg: the right upper arm down and the forearm forward on the ground, thumb (and bore)
+up; the left arm reaching forward to the ground, palm down."""
+
+PRONE_AIM_DEG: dict[str, float] = {
+    "right_hip_flexion": -10.0, "left_hip_flexion": -10.0,
+    "right_hip_abduction": 15.0, "left_hip_abduction": 15.0,
+    "right_knee_flexion": 15.0, "left_knee_flexion": 15.0,
+    "right_ankle_dorsiflexion": -40.0, "left_ankle_dorsiflexion": -40.0,
+    "lumbar_flexion": -5.0, "thoracolumbar_flexion": -5.0, "lower_thoracic_flexion": -5.0,
+    "right_shoulder_flexion": 100.0, "right_shoulder_abduction": 40.0,
+    "right_elbow_flexion": 100.0,
+    "left_shoulder_flexion": 110.0, "left_elbow_flexion": 80.0,
+    "left_forearm_pronation": -60.0,
+    "lower_neck_flexion": -20.0, "upper_neck_flexion": -20.0,
+}
+"""Initial guess and rest posture of lying prone and aiming, deg."""
+
+GroundPoints = dict[str, tuple[float, float]]
+"""Ground ``(x, y)`` (m) by contact-area site name, e.g. ``{"left_knee_area": (0.5, 0.1)}``."""
+
+
+def _with_attachment(human: HumanModel, attachment: int) -> HumanModel:
+    """The same avatar holding its rifle by attachment type ``attachment`` (seed table 6.8)."""
+    if human.rifle.attachment == attachment:
+        return human
+    return replace(human, rifle=replace(human.rifle, attachment=attachment))
+
+
+def _on_ground(area_site: str, xy: tuple[float, float] | None) -> list[Task]:
+    """A contact area on the ground: centre at ``z = 0``, at ``xy`` if given.
+
+    The normal of a flat area (:data:`FLAT_AREA_SUFFIXES`) points up; that of a rounded one
+    stays within :data:`ROUNDED_CONTACT_CONE_DEG` of up.
+    """
+    if area_site.endswith(FLAT_AREA_SUFFIXES):
+        return _flat_on_ground(area_site, xy, None)
+    if xy is None:
+        place: Task = PointTarget(f"{area_site}_height", 1.0, POSITION_TOLERANCE_M, area_site,
+                                  (0.0, 0.0, 0.0), (2,))
+    else:
+        place = PointTarget(f"{area_site}_position", 1.0, POSITION_TOLERANCE_M, area_site,
+                            (xy[0], xy[1], 0.0))
+    return [place, SiteAxisCone(f"{area_site}_normal", 1.0, ANGLE_TOLERANCE_DEG, area_site,
+                                half_angle_deg=ROUNDED_CONTACT_CONE_DEG)]
+
+
+def _areas_on_ground(areas: Sequence[str], keep: GroundPoints) -> list[Task]:
+    """Every area of ``areas`` and of ``keep`` on the ground, the kept ones at their ``xy``."""
+    names = list(dict.fromkeys((*areas, *keep)))
+    return [t for name in names for t in _on_ground(name, keep.get(name))]
+
+
+def _shape_centre(model: mujoco.MjModel, body: str) -> FloatArray:
+    """Centre of a body's first shape, in the body frame."""
+    return np.asarray(model.geom_pos[int(model.body_geomadr[_body_id(model, body)])], dtype=float)
+
+
+def _clearance(human: HumanModel) -> Task:
+    """Sites, the front of the trunk and the chin at or above the ground.
+
+    The sites are :data:`CLEARANCE_SITES`; the trunk's front is the front of the shapes of
+    :data:`TRUNK_CLEAR_BODIES`.
+    """
+    m = human.mj_model
+    k = _stature_ratio(human)
+    fronts: list[PointRef] = []
+    for body in TRUNK_CLEAR_BODIES:
+        half_depth = float(m.geom_size[int(m.body_geomadr[_body_id(m, body)])][0])
+        fronts.append(BodyPoint(body, _vec3(_shape_centre(m, body) + (half_depth, 0.0, 0.0))))
+    chin = _shape_centre(m, "head") + k * np.asarray(CHIN_OFFSET_M)
+    fronts.append(BodyPoint("head", _vec3(chin)))
+    return HeightBounds("ground_clearance", 1.0, POSITION_TOLERANCE_M,
+                        (*CLEARANCE_SITES, *fronts), 0.0)
+
+
+def _rifle_clear_of_body(human: HumanModel) -> Task:
+    """The rifle's points kept out of the head and the trunk (a soft goal)."""
+    m = human.mj_model
+    centres = tuple(BodyPoint(b, _vec3(_shape_centre(m, b))) for b in RIFLE_CLEAR_BODIES)
+    return PointsApart("rifle_clear_of_body", 1.0, None, RIFLE_CLEARANCE_SITES, centres,
+                       RIFLE_CLEARANCE_M * _stature_ratio(human))
+
+
+def _look_forward(heading_deg: float) -> list[Task]:
+    """Soft goals: the face toward the heading and level, the eyes level."""
+    return [SiteAxis("look_forward", LOOK_FORWARD_WEIGHT, None, "", (1.0, 0.0, 0.0),
+                     _yaw_dir(heading_deg), (0, 1, 2), body="head"),
+            SiteAxis("eyes_level", HEAD_UPRIGHT_WEIGHT, None, "", (0.0, 1.0, 0.0),
+                     (0.0, 0.0, 0.0), (2,), body="head")]
+
+
+def _pelvis_heading(heading_deg: float, axis: tuple[float, float, float],
+                    weight: float = PRONE_GUIDE_WEIGHT) -> Task:
+    """Soft goal: the ground projection of a pelvis axis along a heading.
+
+    The axis is ``x`` (forward) for an upright pelvis, ``z`` (up the spine) for a lying one.
+    """
+    return SiteAxis("pelvis_heading", weight, None, "", axis, _yaw_dir(heading_deg), (0, 1),
+                    body="pelvis")
+
+
+def _site_xy(human: HumanModel, qpos: FloatArray, sites: Sequence[str]) -> GroundPoints:
+    """Ground ``(x, y)`` of sites at ``qpos``, by name."""
+    m = human.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
+    out: GroundPoints = {}
+    for s in sites:
+        pos = d.site_xpos[_site_id(m, s)]
+        out[s] = (float(pos[0]), float(pos[1]))
+    return out
+
+
+def _knees_midpoint(keep: GroundPoints) -> FloatArray:
+    """Midpoint of the kept knees (of whichever is kept; the origin if neither is)."""
+    knees = [np.asarray(keep[s], dtype=float) for s in ("left_knee_area", "right_knee_area")
+             if s in keep]
+    return np.mean(knees, axis=0) if knees else np.zeros(2)
+
+
+def _bearing_from_deg(xy: ArrayLike, target: tuple[float, float, float]) -> float:
+    """Bearing of the target from a ground point, deg from +x."""
+    p = np.asarray(xy, dtype=float)
+    return float(np.degrees(np.arctan2(target[1] - p[1], target[0] - p[0])))
+
+
+def _wrap_deg(angle: float) -> float:
+    """An angle wrapped into ``[-180, 180)``, deg."""
+    return float((angle + 180.0) % 360.0 - 180.0)
+
+
+def _placed_qpos(human: HumanModel, origin: ArrayLike, pelvis: tuple[float, float, float],
+                 heading_deg: float, pitch_deg: float, angles_deg: dict[str, float]) -> FloatArray:
+    """Initial ``qpos`` with the pelvis placed relative to a ground point.
+
+    The pelvis goes to ``(forward, left)`` of ``origin`` in the heading frame and to a height
+    (``pelvis``, scaled by stature), headed and pitched forward; the hinges take
+    ``angles_deg``.
+    """
+    k = _stature_ratio(human)
+    q = _set_joints(_root_qpos(human, pelvis[2] * k, heading_deg, pitch_deg), angles_deg)
+    q[:2] = np.asarray(origin, dtype=float) + np.asarray(
+        _stance_to_world((pelvis[0], pelvis[1]), heading_deg, k))
+    return q
+
+
+def body_line_heading_deg(human: HumanModel, qpos: ArrayLike) -> float:
+    """Heading of the body line of a lying posture, deg from +x.
+
+    The ground projection of the pelvis's long axis (up the spine, toward the head).
+    """
+    m = human.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(qpos, dtype=float)
+    mujoco.mj_kinematics(m, d)
+    axis = d.xmat[_body_id(m, "pelvis")].reshape(3, 3)[:, 2]
+    return float(np.degrees(np.arctan2(axis[1], axis[0])))
+
+
+def standing_toe_positions(human: HumanModel) -> GroundPoints:
+    """Ground ``(x, y)`` of the balls of the feet (toe areas) in the standing posture, m."""
+    return _site_xy(human, human.standing_qpos(), ("left_toe_area", "right_toe_area"))
+
+
+def knees_down(human: HumanModel, pose: Pose) -> GroundPoints:
+    """Ground ``(x, y)`` of both knee areas in a posture: what the next posture keeps."""
+    return _site_xy(human, pose.qpos, ("left_knee_area", "right_knee_area"))
+
+
+def kneeling_on_both_knees_tasks(human: HumanModel, target: tuple[float, float, float],
+                                 keep: GroundPoints) -> list[Task]:
+    """Goals of kneeling on both knees with the rifle butt planted (seed table 6.2).
+
+    Exact: the areas of ``keep`` at their ground ``(x, y)`` (the balls of the feet, flat), both
+    knees and the rifle butt down, the butt :data:`RIFLE_BUTT_AHEAD_M` from the right knee
+    toward the target, nothing below the ground. Soft: buttocks on the heels ("hip touches
+    heel"), the left hand at the handguard, the pelvis headed as when standing, looking
+    forward, the centre of mass over the middle of the supports, the knees about a shank
+    length ahead of the feet.
+    """
+    k = _stature_ratio(human)
+    m = human.mj_model
+    heading = GOING_PRONE_HEADING_DEG
+    toes = {**standing_toe_positions(human), **keep}
+    tasks = _areas_on_ground(("left_toe_area", "right_toe_area", "left_knee_area",
+                              "right_knee_area", "rifle_butt_area"), keep)
+    knee_guides: dict[str, tuple[float, float]] = {}
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        offset = _stance_to_world((BOTH_KNEES_M[0], sign * BOTH_KNEES_M[1]), heading, k)
+        toe = toes[f"{side}_toe_area"]
+        knee_guides[side] = (toe[0] + offset[0], toe[1] + offset[1])
+        if f"{side}_knee_area" not in keep:
+            tasks.append(PointTarget(f"{side}_knee_placement", PRONE_GUIDE_WEIGHT, None,
+                                     f"{side}_knee_area", (*knee_guides[side], 0.0), (0, 1)))
+        hip = m.body_pos[_body_id(m, f"{side}_thigh")]  # hip joint centre, pelvis frame
+        buttock = BodyPoint("pelvis", _vec3(hip + k * np.asarray(BUTTOCK_OFFSET_M)))
+        tasks.append(PointCoincidence(f"buttock_on_{side}_heel", PRONE_SOFT_WEIGHT, None,
+                                      buttock, f"{side}_heel_area"))
+    if "rifle_butt_area" not in keep:
+        right_knee = keep.get("right_knee_area", knee_guides["right"])
+        ahead = RIFLE_BUTT_AHEAD_M * k * np.asarray(_yaw_dir(_bearing_from_deg(right_knee,
+                                                                               target)))
+        tasks.append(PointCoincidence("rifle_butt_toward_target", 1.0, POSITION_TOLERANCE_M,
+                                      "rifle_butt_area", "right_knee_area", _vec3(ahead), (0, 1)))
+    return tasks + [
+        PointCoincidence("left_hand_at_handguard", PRONE_SOFT_WEIGHT, None, "left_grasp",
+                         "rifle_handguard"),
+        _pelvis_heading(heading, (1.0, 0.0, 0.0)),
+        *_look_forward(heading),
+        CenterOfMassOver("balance", BALANCE_WEIGHT, None,
+                         ("left_toe_area", "right_toe_area", "left_knee_area",
+                          "right_knee_area", "rifle_butt_area")),
+        _clearance(human),
+    ]
+
+
+def kneeling_on_both_knees_pose(human: HumanModel,
+                                target: tuple[float, float, float] = PRONE_TARGET_M,
+                                keep: GroundPoints | None = None) -> Pose:
+    """Kneeling on both knees with the rifle butt planted ahead, held by the stock.
+
+    The end of going prone, optimisation problem 1 (seed table 6.2; table 6.1, stage 3; field
+    manual steps 2 and 3), rifle attachment type 2: the balls of the feet where they stood,
+    heels up, both knees down, the butt down "well out to the front on a line connecting the
+    target and the right knee", the right hand on the stock, the left at the handguard.
+
+    Args:
+        human: the avatar; the rifle is held by the narrow part of the stock here whatever
+            ``human``'s attachment (the returned ``qpos`` fits every attachment's model).
+        target: the target, world frame, m.
+        keep: ground ``(x, y)`` by contact-area site name, overriding or adding to the default,
+            which keeps the balls of the feet (``left_toe_area``, ``right_toe_area``) where the
+            standing posture puts them.
+    """
+    human = _with_attachment(human, 2)
+    kept = {**standing_toe_positions(human), **(keep or {})}
+    tasks = kneeling_on_both_knees_tasks(human, target, kept)
+    feet = 0.5 * (np.asarray(kept["left_toe_area"]) + np.asarray(kept["right_toe_area"]))
+    q0 = _placed_qpos(human, feet, BOTH_KNEES_PELVIS_M, GOING_PRONE_HEADING_DEG,
+                      BOTH_KNEES_PELVIS_PITCH_DEG, BOTH_KNEES_DEG)
+    rest = _set_joints(human.standing_qpos(), BOTH_KNEES_DEG)
+    result = solve_ik(human.mj_model, tasks, q0, rest_qpos=rest)
+    return Pose("kneeling_on_both_knees", result.qpos, tuple(tasks), result,
+                {"head_tilt_deg": _head_tilt_deg(human, result.qpos)})
+
+
+def prone_support_tasks(human: HumanModel, target: tuple[float, float, float],
+                        keep: GroundPoints) -> list[Task]:
+    """Goals of the low support on the knees, the left palm and the right elbow (table 6.3).
+
+    Exact: both knees, the left palm (flat) and the right elbow down, the areas of ``keep`` at
+    their ``(x, y)``, the rifle butt at least :data:`SUPPORT_BUTT_HEIGHT_M` up, nothing below
+    the ground. Soft: the pelvis below :data:`SUPPORT_PELVIS_MAX_HEIGHT_M`, the rifle up and
+    forward and clear of the head and trunk, the body line at :data:`PRONE_BODY_ANGLE_DEG`
+    from the target, looking forward, the centre of mass over the middle of the supports, the
+    palm and the elbow at their usual places.
+    """
+    k = _stature_ratio(human)
+    knees = _knees_midpoint(keep)
+    heading = _bearing_from_deg(knees, target) + PRONE_BODY_ANGLE_DEG
+    tasks = _areas_on_ground(("left_knee_area", "right_knee_area", "left_palm_area",
+                              "right_elbow_area"), keep)
+    for area, guide in (("left_palm_area", SUPPORT_LEFT_PALM_M),
+                        ("right_elbow_area", SUPPORT_RIGHT_ELBOW_M)):
+        if area not in keep:
+            xy = knees + np.asarray(_stance_to_world(guide, heading, k))
+            tasks.append(PointTarget(f"{area}_placement", PRONE_GUIDE_WEIGHT, None, area,
+                                     (float(xy[0]), float(xy[1]), 0.0), (0, 1)))
+    up = np.radians(SUPPORT_RIFLE_ELEVATION_DEG)
+    bore = np.cos(up) * np.asarray(_yaw_dir(heading)) + np.array([0.0, 0.0, np.sin(up)])
+    return tasks + [
+        HeightBounds("pelvis_low", PRONE_SOFT_WEIGHT, None, (BodyPoint("pelvis", (0.0, 0.0, 0.0)),),
+                     upper=SUPPORT_PELVIS_MAX_HEIGHT_M * k),
+        SiteAxis("rifle_up_forward", PRONE_SOFT_WEIGHT, None, "rifle_rear_sight",
+                 (1.0, 0.0, 0.0), _vec3(bore)),
+        _rifle_clear_of_body(human),
+        HeightBounds("rifle_butt_off_ground", 1.0, POSITION_TOLERANCE_M, ("rifle_butt",),
+                     SUPPORT_BUTT_HEIGHT_M * k),
+        _pelvis_heading(heading, (0.0, 0.0, 1.0), BODY_LINE_WEIGHT),
+        *_look_forward(heading),
+        CenterOfMassOver("balance", BALANCE_WEIGHT, None,
+                         ("left_knee_area", "right_knee_area", "left_palm_area",
+                          "right_elbow_area")),
+        _clearance(human),
+    ]
+
+
+def prone_support_pose(human: HumanModel, target: tuple[float, float, float] = PRONE_TARGET_M,
+                       keep: GroundPoints | None = None) -> Pose:
+    """Low on both knees, the left palm and the right elbow, the hip lowered.
+
+    The end of going prone, optimisation problem 2 (seed table 6.3; table 6.1, stage 6;
+    figure 6.1 (h)), rifle attachment type 2: the right hand still on the stock, the rifle
+    held up and forward with its butt off the ground.
+
+    Args:
+        human: the avatar (the rifle is held by the stock here whatever its attachment).
+        target: the target, world frame, m; the body line turns toward it.
+        keep: ground ``(x, y)`` by contact-area site name; ``None`` keeps both knees where
+            :func:`kneeling_on_both_knees_pose` puts them (solving it first). A knee left out
+            of a given ``keep`` need only be on the ground.
+    """
+    human = _with_attachment(human, 2)
+    if keep is None:
+        keep = knees_down(human, kneeling_on_both_knees_pose(human, target))
+    tasks = prone_support_tasks(human, target, keep)
+    knees = _knees_midpoint(keep)
+    heading = _bearing_from_deg(knees, target) + PRONE_BODY_ANGLE_DEG
+    q0 = _placed_qpos(human, knees, SUPPORT_PELVIS_M, heading, SUPPORT_PELVIS_PITCH_DEG,
+                      PRONE_SUPPORT_DEG)
+    rest = _set_joints(human.standing_qpos(), PRONE_SUPPORT_DEG)
+    result = solve_ik(human.mj_model, tasks, q0, rest_qpos=rest)
+    return Pose("prone_support", result.qpos, tuple(tasks), result,
+                {"pelvis_height_m": float(result.qpos[2]),
+                 "head_tilt_deg": _head_tilt_deg(human, result.qpos)})
+
+
+def prone_aim_tasks(human: HumanModel, target: tuple[float, float, float],
+                    keep: GroundPoints, heading_deg: float) -> list[Task]:
+    """Goals of aiming while prone (seed table 6.11).
+
+    Exact: both knees, both hips (the front of the pelvis) and both elbows down, the areas of
+    ``keep`` at their ``(x, y)``, the toleranced goals of :func:`aiming_tasks`, nothing below
+    the ground. Soft: the body line ``heading_deg`` from the bearing of the target (taken from
+    the knees), the centre of mass over the middle of the supports, the soft goals of
+    :func:`aiming_tasks`.
+    """
+    heading = _bearing_from_deg(_knees_midpoint(keep), target) + heading_deg
+    areas = ("left_knee_area", "right_knee_area", "left_hip_area", "right_hip_area",
+             "left_elbow_area", "right_elbow_area")
+    return (
+        _areas_on_ground(areas, keep)
+        + aiming_tasks(target)
+        + [_pelvis_heading(heading, (0.0, 0.0, 1.0), BODY_LINE_WEIGHT),
+           CenterOfMassOver("balance", BALANCE_WEIGHT, None, areas),
+           _clearance(human)]
+    )
+
+
+def prone_aim_pose(human: HumanModel, target: tuple[float, float, float] = PRONE_TARGET_M,
+                   keep: GroundPoints | None = None, heading_deg: float | None = None) -> Pose:
+    """Lying prone and aiming, on both elbows, with the right hand on the pistol grip.
+
+    The end of aim while prone (seed table 6.11), rifle attachment type 1. ``extra`` holds
+    ``body_angle_deg``, the heading of the body line (:func:`body_line_heading_deg`) from the
+    bearing of the target taken from the pelvis, signed as ``heading_deg``.
+
+    Args:
+        human: the avatar (the rifle is held by the pistol grip here whatever its attachment).
+        target: the target, world frame, m.
+        keep: ground ``(x, y)`` by contact-area site name; ``None`` keeps both knees where
+            :func:`prone_support_pose` puts them (solving the chain before it first).
+        heading_deg: initial guess, and soft goal, of the body line's heading from the
+            bearing of the target taken from the knees, deg, counter-clockwise positive:
+            negative puts the legs to the left of the line of fire (a right-handed firer).
+            ``None`` takes :data:`PRONE_BODY_ANGLE_DEG` (the field manual's -30 deg).
+    """
+    human = _with_attachment(human, 1)
+    if keep is None:
+        keep = knees_down(human, prone_support_pose(human, target))
+    angle = PRONE_BODY_ANGLE_DEG if heading_deg is None else heading_deg
+    tasks = prone_aim_tasks(human, target, keep, angle)
+    knees = _knees_midpoint(keep)
+    q0 = _placed_qpos(human, knees, PRONE_PELVIS_M, _bearing_from_deg(knees, target) + angle,
+                      PRONE_PELVIS_PITCH_DEG, PRONE_AIM_DEG)
+    rest = _set_joints(human.standing_qpos(), PRONE_AIM_DEG)
+    result = solve_ik(human.mj_model, tasks, q0, rest_qpos=rest)
+    body_angle = _wrap_deg(body_line_heading_deg(human, result.qpos)
+                           - _bearing_from_deg(result.qpos[:2], target))
+    return Pose("prone_aim", result.qpos, tuple(tasks), result,
+                {"body_angle_deg": body_angle,
+                 "head_tilt_deg": _head_tilt_deg(human, result.qpos)})
+
+
+def prone_postures(human: HumanModel,
+                   target: tuple[float, float, float] = PRONE_TARGET_M) -> dict[str, Pose]:
+    """The end postures of the stand-to-prone-to-aim task (seed ch. 6), by name, in order.
+
+    Kneeling on both knees (:func:`kneeling_on_both_knees_pose`), the low support
+    (:func:`prone_support_pose`) and aiming prone (:func:`prone_aim_pose`). The balls of the
+    feet stay where the standing posture puts them; each later posture keeps the knees where
+    the one before put them.
+    """
+    kneeling = kneeling_on_both_knees_pose(human, target)
+    support = prone_support_pose(human, target, knees_down(human, kneeling))
+    aim = prone_aim_pose(human, target, knees_down(human, support))
+    return {p.name: p for p in (kneeling, support, aim)}
