@@ -25,7 +25,7 @@ point of aim) or an angle between the left foot and the target line fixed by the
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import casadi as ca
@@ -33,7 +33,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from predyn.envs.contact import ContactArea
-from predyn.envs.human.contact_areas import BodyContactArea, body_contact_areas
+from predyn.envs.human.contact_areas import (
+    GROUND_SITES,
+    RIFLE_BODY,
+    ROUNDED_CONTACT_CONE_DEG,
+    BodyContactArea,
+    body_contact_areas,
+)
 from predyn.envs.human.joints import JOINT_NAMES
 from predyn.envs.human.model import HumanModel
 from predyn.envs.human.skeleton import build_body_plan
@@ -50,31 +56,9 @@ from predyn.optim.dynamics import (
 GRAVITY_MS2 = 9.81
 MOMENT_ARM_SCALE_M = 0.1
 """Length that turns body weight into the moment scale of the wrench variables, m."""
-GROUND_SITES = (
-    "right_heel_outer",
-    "right_heel_inner",
-    "left_heel_outer",
-    "left_heel_inner",
-    "right_toe_outer",
-    "right_toe_inner",
-    "left_toe_outer",
-    "left_toe_inner",
-    "right_knee",
-    "left_knee",
-    "right_elbow",
-    "left_elbow",
-    "right_grasp",
-    "left_grasp",
-    "rifle_muzzle",
-    "rifle_butt",
-    "head_top",
-)
-"""Sites kept at or above the ground at every node."""
 CONTACT_SLIP_TOLERANCE = 1e-3
 """How far a contact area on the ground may slide while it stays down, m (and its heading, rad):
 exact no-slip equalities at every node over-constrain the B-spline profiles of the legs."""
-ROUNDED_CONTACT_CONE_DEG = 35.0
-"""How far from vertical the normal of a rounded contact area (knee, elbow) may tilt."""
 FLAT_AREA_SUFFIXES = ("_sole", "_toe", "_heel", "_middle")
 EYE_BEHIND_REAR_SIGHT_M = (0.04, 0.15)
 AIM_SITES = (
@@ -172,6 +156,11 @@ def _smoothstep(s: NDArray[np.float64]) -> NDArray[np.float64]:
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
+def _within(share: float, interval: tuple[float, float] | None) -> bool:
+    """Whether a time share lies in a closed share interval (``None``: never)."""
+    return interval is not None and interval[0] - 1e-9 <= share <= interval[1] + 1e-9
+
+
 def _is_flat(area_name: str) -> bool:
     """Whether an area lies flat on the ground when it touches (feet) or is rounded."""
     return area_name.endswith(FLAT_AREA_SUFFIXES)
@@ -190,7 +179,6 @@ class PredictiveProblem:
     def __post_init__(self) -> None:
         task, cfg = self.task, self.config
         self.target = np.asarray(self.target, dtype=float)
-        model = self.human.mj_model
         self.grid = SplineGrid(
             cfg.n_control or task.n_control, task.duration_s, cfg.n_nodes or task.n_nodes
         )
@@ -198,7 +186,20 @@ class PredictiveProblem:
         by_name = {a.name: a for a in body_contact_areas(plan, self.human.rifle)}
         self.area_names = task.all_areas()
         self.body_areas: list[BodyContactArea] = [by_name[n] for n in self.area_names]
-        self.dyn = SymbolicDynamics(model, tuple(a.body for a in self.body_areas))
+        # One model per rifle attachment the task uses (seed table 6.8); the same joints, the
+        # rifle's mass on the holding hand. The problem's ``human`` is the last node's.
+        given = self.human.rifle.attachment
+        self.node_attachment = [
+            task.attachment_at(float(t) / task.duration_s) or given for t in self.grid.times
+        ]
+        self.humans: dict[int, HumanModel] = {
+            a: replace(self.human, rifle=replace(self.human.rifle, attachment=a))
+            for a in dict.fromkeys(self.node_attachment)
+        }
+        self.human = self.humans[self.node_attachment[-1]]
+        bodies = tuple(a.body for a in self.body_areas)
+        self.dyns = {a: SymbolicDynamics(h.mj_model, bodies) for a, h in self.humans.items()}
+        self.dyn = self.dyns[self.node_attachment[-1]]
         self.nv = self.dyn.nv
         self.active = task.contact_matrix(self.grid.times)  # (n_nodes, n_areas)
         self.weight = self.dyn.total_mass * GRAVITY_MS2
@@ -251,7 +252,8 @@ class PredictiveProblem:
         k_exp = 2 * cfg.discomfort_k
         mid, half = 0.5 * (joint_hi + joint_lo), 0.5 * (joint_hi - joint_lo)
         area_sites = tuple(f"{a.name}_area" for a in self.body_areas)
-        throughout = THROUGHOUT_SITES if self.task.hands_and_head_throughout else ()
+        hand_hold, head_hold = self.task.hold_intervals()
+        throughout = THROUGHOUT_SITES if hand_hold else ("cyclopean_eye",) if head_hold else ()
         regular = tuple(dict.fromkeys((*area_sites, *GROUND_SITES, *throughout)))
         final_sites = [*AIM_SITES] if self.task.aim else []
         for touch in self.task.touches:
@@ -267,7 +269,7 @@ class PredictiveProblem:
             else CollisionPairs((), ())
         )
         points = self.collisions.body_points()
-        node_fn = self.dyn.node_function(area_sites, regular, points)
+        node_fns = {a: d.node_function(area_sites, regular, points) for a, d in self.dyns.items()}
         final_fn = self.dyn.node_function(area_sites, final, points)
         self.poses: list[dict[str, tuple[Any, Any]]] = []
         node_wrenches: list[list[Any]] = []
@@ -276,9 +278,8 @@ class PredictiveProblem:
             scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, max(n_areas, 1))
             local = ca.reshape(wrench[:, k], 6, n_areas) * scale_w if n_areas else sym.zeros(6, 1)
             names = final if k == n_nodes - 1 else regular
-            tau, pos, rot, world_points = (final_fn if k == n_nodes - 1 else node_fn)(
-                q, qd, qdd, local
-            )
+            node_fn = final_fn if k == n_nodes - 1 else node_fns[self.node_attachment[k]]
+            tau, pos, rot, world_points = node_fn(q, qd, qdd, local)
             if points:
                 clear = self.collisions.clearances(
                     {p: world_points[:, i] for i, p in enumerate(points)}
@@ -286,6 +287,25 @@ class PredictiveProblem:
                 constraints.append(
                     Constraint(
                         f"collision avoidance, node {k}",
+                        clear,
+                        np.zeros(clear.shape[0]),
+                        np.full(clear.shape[0], np.inf),
+                    )
+                )
+            if points and k < n_nodes - 1 and self._dense_check(k):
+                # Midway to the next node as well, where collisions are likely (sec. 6.10).
+                t_mid = 0.5 * (grid.times[k] + grid.times[k + 1])
+                q_mid = (ca.DM(grid.basis(np.array([t_mid]))) @ control).T
+                zero = sym.zeros(nv, 1)
+                *_, mid_points = node_fns[self.node_attachment[k]](
+                    q_mid, zero, zero, sym.zeros(6, max(n_areas, 1))
+                )
+                clear = self.collisions.clearances(
+                    {p: mid_points[:, i] for i, p in enumerate(points)}
+                )
+                constraints.append(
+                    Constraint(
+                        f"collision avoidance, after node {k}",
                         clear,
                         np.zeros(clear.shape[0]),
                         np.full(clear.shape[0], np.inf),
@@ -334,13 +354,16 @@ class PredictiveProblem:
         constraints += self._contact_constraints()
         constraints += self._ground_constraints()
         constraints += self._boundary_constraints(control)
-        if self.task.hands_and_head_throughout:
-            # From the start, or, from the standing posture (rifle in the right hand, left arm
-            # down), once the first contact phase is over; the last node aims in full.
-            first = 0.0 if self.task.start == "free" else self.task.phases[0].end
-            for k in range(n_nodes - 1):
-                if grid.times[k] >= first * grid.duration - 1e-9:
-                    constraints += self._hands_and_head_constraints(k)
+        # The hand and head rows that hold for a while (the last node of an aiming task aims
+        # in full instead); not while the left hand itself holds the rifle (attachment 3).
+        last = n_nodes - 1 if self.task.aim else n_nodes
+        for k in range(last):
+            share = grid.times[k] / grid.duration
+            if _within(share, hand_hold) and self.node_attachment[k] != 3:
+                constraints += self._left_hand_constraints(k)
+            if _within(share, head_hold):
+                constraints.append(self._look_forward_constraint(k))
+        constraints += self._rifle_continuity_constraints(q_nodes)
         if self.task.aim:
             constraints += self._aim_constraints()
         for touch in self.task.touches:
@@ -541,6 +564,8 @@ class PredictiveProblem:
             # aim). Leaving the position free too lets it drift to its bounds: the objective is
             # nearly flat in it.
             fixed = [0, 1, 2, 4, 5] + list(range(N_BASE, self.nv))
+        elif self.task.start == "given":
+            fixed = list(range(self.nv))  # the end of the previous part of the motion
         else:
             fixed = [0, 1]  # the pelvis starts above the origin; the posture is predicted
         out.append(Constraint("start posture", q0[fixed], start[fixed], start[fixed]))
@@ -603,16 +628,14 @@ class PredictiveProblem:
             Constraint("head upright", head_rot[2, 2], np.array([0.7]), np.array([1.0])),
         ]
 
-    def _hands_and_head_constraints(self, k: int) -> list[Constraint]:
-        """The rows of tables 5.4-5.5 that hold throughout the motion, at node ``k``.
+    def _left_hand_constraints(self, k: int) -> list[Constraint]:
+        """Left hand on the handguard, its palm almost up and across the rifle, at node ``k``.
 
-        Left hand on the handguard, its palm almost up and across the rifle; head upright and
-        looking forward.
+        These are rows of tables 5.4-5.5 that hold throughout the motion.
         """
         pose = self.poses[k]
         grasp, _ = pose["left_grasp"]
         guard, _ = pose["rifle_handguard"]
-        _, head_rot = pose["cyclopean_eye"]
         return [
             Constraint(
                 f"left hand on the handguard, node {k}",
@@ -621,13 +644,55 @@ class PredictiveProblem:
                 np.array([HAND_ON_RIFLE_M**2]),
             ),
             *self._left_hand_rows(pose, self._bore(pose), f", node {k}"),
-            Constraint(
-                f"look forward, node {k}",
-                ca.vertcat(head_rot[2, 2], head_rot[2, 0]),
-                np.array([0.7, -LOOK_FORWARD_MAX_SIN]),
-                np.array([1.0, LOOK_FORWARD_MAX_SIN]),
-            ),
         ]
+
+    def _look_forward_constraint(self, k: int) -> Constraint:
+        """Head upright and the gaze near the horizon at node ``k`` ("look forward")."""
+        _, head_rot = self.poses[k]["cyclopean_eye"]
+        return Constraint(
+            f"look forward, node {k}",
+            ca.vertcat(head_rot[2, 2], head_rot[2, 0]),
+            np.array([0.7, -LOOK_FORWARD_MAX_SIN]),
+            np.array([1.0, LOOK_FORWARD_MAX_SIN]),
+        )
+
+    def _dense_check(self, k: int) -> bool:
+        """Whether the interval after node ``k`` lies where the task checks collisions densely."""
+        span = self.task.dense_collision
+        shares = self.grid.times[k : k + 2] / self.grid.duration
+        return span is not None and all(_within(float(s), span) for s in shares)
+
+    def _rifle_continuity_constraints(self, q_nodes: Any) -> list[Constraint]:
+        """Continuity of the rifle's motion where its attachment changes (seed sec. 6.9).
+
+        At the first node of the new attachment the rifle is where the old one held it: the
+        same rifle frame origin, and the same orientation: the skew part of ``R_old^T R_new``
+        vanishes (three independent rows near the solution), and, since it vanishes at a half
+        turn too, the cosine of the angle between the two, ``(trace - 1) / 2``, stays positive.
+        Both hands hold the rifle then.
+        """
+        out = []
+        for k in range(1, self.grid.n_nodes):
+            old, new = self.node_attachment[k - 1], self.node_attachment[k]
+            if old == new:
+                continue
+            q = q_nodes[k, :].T
+            p_old, r_old = self.dyns[old].body_pose(q, RIFLE_BODY)
+            p_new, r_new = self.dyns[new].body_pose(q, RIFLE_BODY)
+            rel = r_old.T @ r_new
+            skew = 0.5 * ca.vertcat(
+                rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]
+            )
+            cos = 0.5 * (ca.trace(rel) - 1.0)
+            out.append(
+                Constraint(
+                    f"rifle continuity, attachment {old} to {new}, node {k}",
+                    ca.vertcat(p_old - p_new, skew, cos),
+                    np.zeros(7),
+                    np.array([0.0] * 6 + [1.0]),
+                )
+            )
+        return out
 
     def _bore(self, pose: dict[str, tuple[Any, Any]]) -> Any:
         """Unit vector from the rear to the front sight (the rifle is rigid)."""
@@ -680,8 +745,9 @@ class PredictiveProblem:
         self, joint_lo: NDArray[np.float64], joint_hi: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         nc, n_nodes, n_areas = self.grid.n_control, self.grid.n_nodes, len(self.area_names)
-        base_lo = np.array([-5.0, -5.0, 0.1, -2 * np.pi, -1.3, -1.3])
-        base_hi = np.array([5.0, 5.0, 2.0, 2 * np.pi, 1.3, 1.3])
+        # Pelvis down to 2 cm (prone); pitch within 83 deg: the Z-Y-X angles are singular at 90.
+        base_lo = np.array([-5.0, -5.0, 0.02, -2 * np.pi, -1.45, -1.3])
+        base_hi = np.array([5.0, 5.0, 2.0, 2 * np.pi, 1.45, 1.3])
         lo = np.concatenate([base_lo, joint_lo])
         hi = np.concatenate([base_hi, joint_hi])
         lbx = [np.repeat(lo, nc)]  # control is (nc, nv), vec() stacks columns
@@ -734,6 +800,9 @@ class PredictiveProblem:
             shift = self.start_qpos[:2] - start[:2]  # the whole guess moves to the start spot
             start[:2] += shift
             final[:2] += shift
+        elif self.task.start == "given":
+            assert self.start_qpos is not None  # set in __post_init__
+            start = coordinates_from_qpos(self.start_qpos)
         else:
             start = final.copy()
         final[3] = start[3] + np.arctan2(np.sin(final[3] - start[3]), np.cos(final[3] - start[3]))

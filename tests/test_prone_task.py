@@ -1,0 +1,219 @@
+"""Stand-prone-aim as data and as an NLP: parts, attachment switching, rifle continuity, dense
+collision checks, and joining the parts into one motion (seed ch. 6)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import mujoco
+import numpy as np
+import pytest
+
+from predyn.envs.human.model import HumanModel
+from predyn.envs.tasks import PRONE
+from predyn.envs.tasks.prone import AIM_PRONE, GOING_PRONE_1, GOING_PRONE_2, STAND_PRONE_AIM
+from predyn.optim.dynamics import coordinates_from_qpos
+from predyn.optim.problem import PredictiveProblem, SolverConfig
+from predyn.optim.solve import join_solutions
+
+
+@pytest.fixture(scope="module")
+def human() -> HumanModel:
+    return HumanModel()
+
+
+@pytest.fixture(scope="module")
+def aim_prone(human: HumanModel) -> PredictiveProblem:
+    start = human.standing_qpos()
+    return PredictiveProblem(
+        human, AIM_PRONE, np.array(AIM_PRONE.default_target), SolverConfig(), start_qpos=start
+    )
+
+
+def test_going_prone_parts_are_the_schedule_of_table_4_2_split_at_stage_d() -> None:
+    assert GOING_PRONE_1.duration_s + GOING_PRONE_2.duration_s == pytest.approx(PRONE.duration_s)
+    for share in np.linspace(0.0, 1.0, 61):
+        t = share * PRONE.duration_s
+        part, local = (GOING_PRONE_1, t) if t < 1.5 else (GOING_PRONE_2, t - 1.5)
+        assert part.areas_at(local / part.duration_s) == PRONE.areas_at(share), share
+    # Stage (d) ends the first problem (rifle butt down, static) and opens the second.
+    assert "rifle_butt" in GOING_PRONE_1.areas_at(1.0)
+    assert "rifle_butt" in GOING_PRONE_2.areas_at(0.0)
+    assert GOING_PRONE_2.start == "given" and AIM_PRONE.start == "given"
+    assert [t.name for t in STAND_PRONE_AIM] == ["going_prone_1", "going_prone_2", "aim_prone"]
+
+
+def test_aim_prone_switches_attachment_2_3_1_with_one_continuity_block_each(
+    aim_prone: PredictiveProblem,
+) -> None:
+    att = aim_prone.node_attachment
+    changes = [att[0]] + [b for a, b in zip(att, att[1:], strict=False) if a != b]
+    assert changes == [2, 3, 1]  # table 6.8: stock, barrel, pistol grip
+    labels = [c.label for c in aim_prone.constraints if c.label.startswith("rifle continuity")]
+    assert len(labels) == 2
+    assert set(aim_prone.humans) == {1, 2, 3}
+    assert aim_prone.human.rifle.attachment == 1  # the last node's: aiming
+
+
+def _constant_motion(problem: PredictiveProblem, qpos: np.ndarray) -> np.ndarray:
+    """Decision vector of a motion resting at ``qpos`` (every control point the same)."""
+    q = coordinates_from_qpos(qpos)
+    control = np.tile(q, (problem.grid.n_control, 1))
+    wrench = np.zeros((6 * len(problem.area_names), problem.grid.n_nodes))
+    return problem.pack(control, wrench)
+
+
+def test_rifle_continuity_rows_measure_the_rifle_jump_between_the_two_holds(
+    aim_prone: PredictiveProblem, human: HumanModel
+) -> None:
+    rng = np.random.default_rng(3)
+    model = human.mj_model
+    lo, hi = model.jnt_range[1:, 0], model.jnt_range[1:, 1]
+    block = next(c for c in aim_prone.constraints if c.label.startswith("rifle continuity"))
+    g = ca.Function("g", [aim_prone.x], [block.g])
+    for _ in range(3):
+        qpos = human.standing_qpos()
+        qpos[7:] = lo + rng.uniform(0.2, 0.8, lo.shape) * (hi - lo)
+        value = np.asarray(g(_constant_motion(aim_prone, qpos))).ravel()
+        poses = {}
+        for a in (2, 3):
+            m = aim_prone.humans[a].mj_model
+            d = mujoco.MjData(m)
+            d.qpos[:] = qpos
+            mujoco.mj_kinematics(m, d)
+            poses[a] = (d.body("rifle").xpos.copy(), d.body("rifle").xmat.reshape(3, 3).copy())
+        (p2, r2), (p3, r3) = poses[2], poses[3]
+        rel = r2.T @ r3
+        skew = 0.5 * np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+        np.testing.assert_allclose(value[:3], p2 - p3, atol=1e-9)
+        np.testing.assert_allclose(value[3:6], skew, atol=1e-9)
+        assert value[6] == pytest.approx(0.5 * (np.trace(rel) - 1.0), abs=1e-9)
+        assert np.linalg.norm(p2 - p3) > 0.05  # the holds differ: the rows are not trivially 0
+
+
+def test_rifle_continuity_block_holds_only_when_both_holds_put_the_rifle_in_one_place(
+    aim_prone: PredictiveProblem, human: HumanModel
+) -> None:
+    """Move the left arm until the equality rows vanish (left hand on the barrel as attachment
+    3 holds it, right hand on the stock as attachment 2): if the block holds, the rifle's
+    points coincide in both models; a half-turn also zeroes the skew rows, and then the
+    block's cosine row must be violated."""
+    from scipy.optimize import least_squares
+
+    from predyn.envs.human.joints import JOINT_NAMES
+
+    block = next(c for c in aim_prone.constraints if c.label.startswith("rifle continuity"))
+    g = ca.Function("g", [aim_prone.x], [block.g])
+    parts = ("shoulder", "elbow", "forearm", "wrist", "clavicle")
+    left = [
+        7 + i
+        for i, n in enumerate(JOINT_NAMES)
+        if n.startswith("left_") and any(p in n for p in parts)
+    ]
+    outcomes = set()
+    for seed in range(4):
+        qpos0 = human.standing_qpos()
+        qpos0[7 + JOINT_NAMES.index("right_shoulder_flexion")] = 0.6
+        z0 = qpos0[left] + np.random.default_rng(seed).uniform(-0.5, 0.5, len(left))
+
+        def rows(z: np.ndarray, qpos0: np.ndarray = qpos0) -> np.ndarray:
+            qpos = qpos0.copy()
+            qpos[left] = z
+            return np.asarray(g(_constant_motion(aim_prone, qpos))).ravel()
+
+        fit = least_squares(lambda z: rows(z)[:6], z0)
+        value = rows(fit.x)
+        if np.max(np.abs(value[:6])) > 1e-7:
+            continue  # the arm cannot reach from this start
+        qpos = qpos0.copy()
+        qpos[left] = fit.x
+        points = []
+        for a in (2, 3):
+            m = aim_prone.humans[a].mj_model
+            d = mujoco.MjData(m)
+            d.qpos[:] = qpos
+            mujoco.mj_kinematics(m, d)
+            points.append(
+                np.array(
+                    [d.site(s).xpos for s in ("rifle_butt", "rifle_muzzle", "rifle_rear_sight")]
+                )
+            )
+        same = np.allclose(points[0], points[1], atol=1e-6)
+        holds = value[6] >= block.lb[6] - 1e-9
+        assert same == holds, (value, points)
+        outcomes.add(same)
+    assert outcomes, "no start reached a posture where the equality rows vanish"
+
+
+def test_dense_collision_rows_are_the_clearances_midway_between_nodes(
+    aim_prone: PredictiveProblem, human: HumanModel
+) -> None:
+    problem = aim_prone
+    dense = [c for c in problem.constraints if "after node" in c.label]
+    assert dense, "aim while prone checks collisions between nodes where they are likely"
+    first = int(dense[0].label.rsplit(" ", 1)[1])
+    assert problem.grid.times[first] / problem.grid.duration >= AIM_PRONE.dense_collision[0] - 1e-9
+    # A motion that moves: start and end postures differ in the arms.
+    a, b = human.standing_qpos(), human.standing_qpos()
+    b[7:] += 0.3
+    qa, qb = coordinates_from_qpos(a), coordinates_from_qpos(b)
+    s = np.linspace(0.0, 1.0, problem.grid.n_control)[:, None]
+    control = qa[None, :] + s * (qb - qa)[None, :]
+    x = problem.pack(control, np.zeros((6 * len(problem.area_names), problem.grid.n_nodes)))
+    k = first
+    t_mid = 0.5 * (problem.grid.times[k] + problem.grid.times[k + 1])
+    q_mid = (problem.grid.basis(np.array([t_mid])) @ control).ravel()
+    from predyn.optim.dynamics import qpos_from_coordinates
+
+    m = problem.humans[problem.node_attachment[k]].mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos_from_coordinates(q_mid)
+    mujoco.mj_kinematics(m, d)
+    world = {}
+    for body, local in problem.collisions.body_points():
+        world[(body, local)] = ca.DM(d.body(body).xpos + d.body(body).xmat.reshape(3, 3) @ local)
+    expected = np.asarray(problem.collisions.clearances(world)).ravel()
+    value = np.asarray(ca.Function("g", [problem.x], [dense[0].g])(x)).ravel()
+    np.testing.assert_allclose(value, expected, atol=1e-9)
+
+
+def test_joined_parts_run_on_in_time_and_keep_each_areas_wrenches(
+    human: HumanModel,
+) -> None:
+    """Two coarse static parts joined: times add up, the junction node appears once, areas
+    are the union, and the sums and worst status carry over."""
+    from predyn.optim.solve import Solution
+
+    def part(names: tuple[str, ...], n: int, value: float) -> Solution:
+        z = np.zeros((n, 55))
+        return Solution(
+            times=np.linspace(0.0, 1.0, n),
+            q=z + value,
+            qd=z,
+            qdd=z,
+            qpos=np.zeros((n, 56)) + value,
+            tau=z,
+            wrenches=np.full((n, len(names), 6), value),
+            active=np.ones((n, len(names)), dtype=bool),
+            area_names=names,
+            effort=value,
+            discomfort=value,
+            objective=value,
+            status="Solve_Succeeded",
+            success=True,
+            iterations=3,
+            seconds=1.0,
+            max_violation=value * 1e-9,
+            x=np.zeros(1),
+            lam_g=np.zeros(1),
+            lam_x=np.zeros(1),
+        )
+
+    first, second = part(("a", "b"), 4, 1.0), part(("b", "c"), 3, 2.0)
+    joined = join_solutions([first, second])
+    assert joined.area_names == ("a", "b", "c")
+    np.testing.assert_allclose(joined.times, [0, 1 / 3, 2 / 3, 1, 1.5, 2])
+    assert joined.q.shape[0] == 6
+    assert not joined.active[4:, 0].any() and joined.active[4:, 1:].all()
+    assert not joined.active[:4, 2].any()
+    np.testing.assert_allclose(joined.wrenches[4:, 1], 2.0)
+    assert joined.effort == 3.0 and joined.iterations == 6 and joined.success
