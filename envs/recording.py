@@ -19,8 +19,9 @@ viewer is spawned and nothing goes over the network.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -116,9 +117,32 @@ def _area_outlines(model: mujoco.MjModel, data: mujoco.MjData,
     return out
 
 
+class _FrameLayout(NamedTuple):
+    """A frame's model and data with the ids the recording needs in it."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    bodies: dict[int, int]
+    """Body id in this model of each body id of the geometry model."""
+    sight: list[int]
+    area_sites: list[int]
+
+    @classmethod
+    def of(cls, frame_model: mujoco.MjModel, geometry: mujoco.MjModel) -> _FrameLayout:
+        return cls(
+            frame_model,
+            mujoco.MjData(frame_model),
+            {b: frame_model.body(geometry.body(b).name).id for b in range(1, geometry.nbody)},
+            [_site_id(frame_model, n) for n in SIGHT_SITES],
+            [s for s in range(frame_model.nsite)
+             if frame_model.site(s).name.endswith(AREA_SUFFIX)],
+        )
+
+
 def record_motion(model: mujoco.MjModel, qpos_frames: ArrayLike, times: ArrayLike,
                   path: str | Path, arrows: Mapping[str, ArrayLike] | None = None,
-                  contact_areas: bool = True, application_id: str = APPLICATION_ID) -> Path:
+                  contact_areas: bool = True, application_id: str = APPLICATION_ID,
+                  frame_models: Sequence[mujoco.MjModel] | None = None) -> Path:
     """Write a rerun recording of the model moving through ``qpos_frames`` to ``path``.
 
     Args:
@@ -130,6 +154,8 @@ def record_motion(model: mujoco.MjModel, qpos_frames: ArrayLike, times: ArrayLik
             (world, m; e.g. a force scaled to metres).
         contact_areas: draw the outlines of the contact-area sites.
         application_id: rerun application id.
+        frame_models: optionally the model of each frame (same bodies by name, e.g. the rifle
+            held another way: seed table 6.8); the geometry is ``model``'s.
 
     Returns:
         The path written.
@@ -162,19 +188,24 @@ def record_motion(model: mujoco.MjModel, qpos_frames: ArrayLike, times: ArrayLik
               for b in range(1, model.nbody)}
     for b, entity in bodies.items():
         _log_body_geoms(rec, model, b, entity)
-    sight = [_site_id(model, n) for n in SIGHT_SITES]
-    has_sight = all(s >= 0 for s in sight)
-    area_sites = [s for s in range(model.nsite) if model.site(s).name.endswith(AREA_SUFFIX)]
-
-    data = mujoco.MjData(model)
+    if frame_models is not None and len(frame_models) != frames.shape[0]:
+        raise InvalidMotion(f"{len(frame_models)} frame models for {frames.shape[0]} frames")
+    per_frame = list(frame_models) if frame_models is not None else [model] * frames.shape[0]
+    layouts = {id(m): _FrameLayout.of(m, model) for m in per_frame}
     for i, (qpos, time_s) in enumerate(zip(frames, t, strict=True)):
         rec.set_time("frame", sequence=i)
         rec.set_time("time", duration=float(time_s))
+        layout = layouts[id(per_frame[i])]
+        frame_model, data, sight, area_sites = (
+            layout.model, layout.data, layout.sight, layout.area_sites
+        )
+        has_sight = all(s >= 0 for s in sight)
         data.qpos[:] = qpos
-        mujoco.mj_forward(model, data)
+        mujoco.mj_forward(frame_model, data)
         for b, entity in bodies.items():
-            rec.log(entity, rr.Transform3D(translation=data.xpos[b],
-                                           mat3x3=data.xmat[b].reshape(3, 3)))
+            fb = layout.bodies[b]
+            rec.log(entity, rr.Transform3D(translation=data.xpos[fb],
+                                           mat3x3=data.xmat[fb].reshape(3, 3)))
         if has_sight:
             eye, rear, front = (data.site_xpos[s] for s in sight)
             direction = (front - rear) / np.linalg.norm(front - rear)
@@ -183,7 +214,7 @@ def record_motion(model: mujoco.MjModel, qpos_frames: ArrayLike, times: ArrayLik
                                                         radii=[SIGHT_LINE_RADIUS_M]))
         if contact_areas and area_sites:
             rec.log("world/contact_areas", rr.LineStrips3D(
-                _area_outlines(model, data, area_sites), colors=[AREA_RGBA],
+                _area_outlines(frame_model, data, area_sites), colors=[AREA_RGBA],
                 radii=[AREA_LINE_RADIUS_M]))
         for name, a in arrow_data.items():
             rec.log(f"world/arrows/{name}", rr.Arrows3D(origins=[a[i, 0]], vectors=[a[i, 1]],

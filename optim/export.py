@@ -123,8 +123,12 @@ def to_reference(
     solution: Solution,
     figures: ContactFigures,
     extra: dict[str, Any] | None = None,
+    task: str = "",
 ) -> Reference:
-    """The solution as a reference file in MuJoCo's conventions."""
+    """The solution as a reference file in MuJoCo's conventions.
+
+    ``task`` names the reference's task (by default the problem's).
+    """
     vel = [
         mujoco_velocities(q, qd, qdd)
         for q, qd, qdd in zip(solution.q, solution.qd, solution.qdd, strict=True)
@@ -143,7 +147,7 @@ def to_reference(
         "azimuth_deg": problem.config.azimuth_deg,
     } | (extra or {})
     return Reference(
-        task=problem.task.name,
+        task=task or problem.task.name,
         times=solution.times,
         qpos=solution.qpos,
         qvel=np.array([v[0] for v in vel]),
@@ -157,4 +161,32 @@ def to_reference(
         avatar=describe(problem.human.avatar),
         rifle=describe(problem.human.rifle),
         solver=solver,
+    )
+
+
+def join_figures(
+    parts: list[ContactFigures], area_names: list[tuple[str, ...]], joined: tuple[str, ...]
+) -> ContactFigures:
+    """Contact figures of consecutive parts as one motion.
+
+    As :func:`predyn.optim.solve.join_solutions`: each later part's first node is dropped and
+    the areas are re-indexed to ``joined``.
+    """
+    margins, zmp, points = [], [], []
+    for i, (f, names) in enumerate(zip(parts, area_names, strict=True)):
+        keep = slice(0 if i == 0 else 1, None)
+        margins.append(f.margins[keep])
+        zmp.append(f.zmp[keep])
+        p = np.full((len(f.zmp[keep]), len(joined), 3), np.nan)
+        for a, name in enumerate(names):
+            p[:, joined.index(name)] = f.ncm_points[keep, a]
+        points.append(p)
+    return ContactFigures(
+        min_ncm_margin_m=float(min(f.min_ncm_margin_m for f in parts)),
+        max_friction_ratio=float(max(f.max_friction_ratio for f in parts)),
+        ncm_violation_max=float(max(f.ncm_violation_max for f in parts)),
+        torsion_satisfied=all(f.torsion_satisfied for f in parts),
+        margins=np.concatenate(margins),
+        zmp=np.concatenate(zmp),
+        ncm_points=np.concatenate(points),
     )

@@ -12,12 +12,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from predyn.envs.human.model import HumanModel
-from predyn.envs.human.poses import kneeling_aim, standing_aim
+from predyn.envs.human.poses import (
+    kneeling_aim,
+    kneeling_on_both_knees_pose,
+    prone_aim_pose,
+    prone_support_pose,
+    standing_aim,
+)
 from predyn.envs.tasks import TaskSpec, get_task
-from predyn.optim.export import ContactFigures, contact_figures
+from predyn.envs.tasks.prone import STAND_PRONE_AIM
+from predyn.optim.export import ContactFigures, contact_figures, join_figures
 from predyn.optim.problem import PredictiveProblem, SolverConfig
-from predyn.optim.report import build_report, write_outputs
-from predyn.optim.solve import Solution, solve
+from predyn.optim.report import build_report, chain_report, write_chain_outputs, write_outputs
+from predyn.optim.solve import Solution, join_solutions, solve
 
 MIN_TARGET_DISTANCE_M = 1.5
 MAX_TARGET_DISTANCE_M = 1000.0
@@ -35,6 +42,8 @@ class Prediction(NamedTuple):
     figures: ContactFigures
     report: dict[str, object]
     paths: dict[str, Path]
+    parts: tuple[tuple[PredictiveProblem, Solution], ...] = ()
+    """For a chained task, every part solved: its problem and solution."""
 
 
 def check_target(task: TaskSpec, target: NDArray[np.float64]) -> None:
@@ -66,6 +75,10 @@ def initial_final_pose(
     return standing_aim(human, target_t)
 
 
+CHAINS: dict[str, tuple[TaskSpec, ...]] = {"prone": STAND_PRONE_AIM}
+"""Tasks solved as a sequence of problems, each starting at rest where the last one ends."""
+
+
 def predict(
     task_name: str,
     human: HumanModel,
@@ -80,6 +93,8 @@ def predict(
     With ``warm``, the solve starts from that prediction's solution and multipliers (a
     neighbouring target, say) instead of an inverse-kinematics guess.
     """
+    if task_name in CHAINS:
+        return predict_chain(task_name, human, target, config, out, progress)
     task = get_task(task_name)
     target_v = np.asarray(task.default_target if target is None else target, dtype=float)
     check_target(task, target_v)
@@ -166,3 +181,124 @@ def _final_posture(
         f"{solution.seconds:.1f} s"
     )
     return solution.qpos[-1] if solution.max_violation < 1e-3 else guess
+
+
+def predict_chain(
+    chain_name: str,
+    human: HumanModel,
+    target: NDArray[np.float64] | None = None,
+    config: SolverConfig | None = None,
+    out: Path | None = None,
+    progress: Callable[[str], object] = lambda _: None,
+    n_parts: int | None = None,
+) -> Prediction:
+    """Solve the parts of a chained task in order (``prone``: stand, go prone, aim prone).
+
+    ``n_parts`` solves only the first so many parts (``prone``: 2 is going prone alone).
+
+    Each part after the first starts at rest in the posture where the last one ended, so
+    position, velocity and acceleration are continuous where they meet (seed sec. 6.4: the
+    two problems of going prone and the aim while prone are joined so). Each part's guess
+    is an inverse-kinematics posture that keeps the areas already down where they are.
+    The returned prediction holds the last part's problem and the joined motion; its report
+    lists every part, and each part's outputs are written into a folder of its own.
+    """
+    parts = CHAINS[chain_name][:n_parts]
+    config = config or SolverConfig()
+    target_v = np.asarray(parts[-1].default_target if target is None else target, dtype=float)
+    check_target(parts[-1], target_v)
+    results: list[Prediction] = []
+    start_qpos: NDArray[np.float64] | None = None
+    for i, task in enumerate(parts):
+        t0 = time.perf_counter()
+        progress(f"part {i + 1}/{len(parts)}: {task.description}")
+        problem = PredictiveProblem(human, task, target_v, config, start_qpos=start_qpos)
+        progress(
+            f"  {problem.x.shape[0]} variables, {problem.g.shape[0]} constraints, "
+            f"{problem.grid.n_nodes} nodes ({time.perf_counter() - t0:.1f} s)"
+        )
+        guess = chain_guess(human, task, target_v, start_qpos)
+        if task.start == "standing":
+            guess = _final_posture(human, task, target_v, config, guess, progress)
+        solution = solve(problem, problem.initial_guess(guess))
+        progress(
+            f"  {solution.status} after {solution.iterations} iterations, "
+            f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
+        )
+        figures = contact_figures(problem, solution)
+        report = build_report(problem, solution, figures)
+        part_paths: dict[str, Path] = {}
+        if out is not None:
+            part_paths = write_outputs(problem, solution, figures, report, out / task.name)
+        results.append(Prediction(problem, solution, figures, report, part_paths))
+        if not solution.success:
+            progress(f"  part {task.name} failed: the parts after it are not solved")
+            break
+        start_qpos = solution.qpos[-1]
+    solutions = [r.solution for r in results]
+    joined = join_solutions(solutions)
+    figures = join_figures(
+        [r.figures for r in results], [s.area_names for s in solutions], joined.area_names
+    )
+    report = chain_report(
+        chain_name,
+        [(r.problem, r.solution, r.report) for r in results],
+        len(parts),
+        joined,
+        figures,
+    )
+    paths: dict[str, Path] = {}
+    if out is not None:
+        progress(f"writing results to {out}")
+        paths = write_chain_outputs(
+            [(r.problem, r.solution) for r in results],
+            joined,
+            figures,
+            report,
+            out,
+            reference_parts=2,
+            reference_task=chain_name,
+        )
+        for r in results:
+            paths |= {f"{r.problem.task.name} {label}": path for label, path in r.paths.items()}
+    pairs = tuple((r.problem, r.solution) for r in results)
+    return Prediction(results[-1].problem, joined, figures, report, paths, pairs)
+
+
+def chain_guess(
+    human: HumanModel,
+    task: TaskSpec,
+    target: NDArray[np.float64],
+    start_qpos: NDArray[np.float64] | None,
+) -> NDArray[np.float64]:
+    """The inverse-kinematics end posture of one part of ``prone``.
+
+    The areas that are down at the part's start and stay down are kept where ``start_qpos``
+    has them.
+    """
+    target_t = (float(target[0]), float(target[1]), float(target[2]))
+    keep = None
+    if start_qpos is not None:
+        first, last = set(task.areas_at(0.0)), set(task.areas_at(1.0))
+        keep = area_positions(human, start_qpos, sorted(first & last))
+    if task.name == "going_prone_1":
+        return kneeling_on_both_knees_pose(human, target_t, keep=keep).qpos
+    if task.name == "going_prone_2":
+        return prone_support_pose(human, target_t, keep=keep).qpos
+    return prone_aim_pose(human, target_t, keep=keep).qpos
+
+
+def area_positions(
+    human: HumanModel, qpos: NDArray[np.float64], areas: list[str]
+) -> dict[str, tuple[float, float]]:
+    """Ground position ``(x, y)`` of each named area's centre at ``qpos``, by area site."""
+    import mujoco
+
+    model = human.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    return {
+        f"{a}_area": (float(data.site(f"{a}_area").xpos[0]), float(data.site(f"{a}_area").xpos[1]))
+        for a in areas
+    }

@@ -18,7 +18,12 @@ from predyn.envs.contact.plot import ContactFrame, plot_frames  # noqa: E402
 from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
 from predyn.envs.recording import record_motion  # noqa: E402
 from predyn.optim.dynamics import N_BASE  # noqa: E402
-from predyn.optim.export import ContactFigures, to_reference, world_areas  # noqa: E402
+from predyn.optim.export import (  # noqa: E402
+    ContactFigures,
+    contact_figures,
+    to_reference,
+    world_areas,
+)
 from predyn.optim.problem import PredictiveProblem  # noqa: E402
 from predyn.optim.solve import Solution  # noqa: E402
 
@@ -59,9 +64,12 @@ FORCE_ARROW_M_PER_N = 1e-3
 
 
 def npoa_angle_deg(problem: PredictiveProblem, qpos: NDArray[np.float64]) -> float:
-    """Angle of the task's foot to the right of the target line on the ground, degrees.
+    """Angle of the body to the right of the target line on the ground, degrees.
 
-    The target line runs from the rifle's rear sight to the target (seed sec. 5.9-5.10).
+    The target line runs from the rifle's rear sight to the target (seed sec. 5.9-5.10). The
+    body's direction is the task's foot (standing, kneeling), or, for a task with a
+    :attr:`~predyn.envs.tasks.spec.TaskSpec.body_line` (prone, sec. 6.12), the horizontal
+    line from its first body to its second (pelvis to upper thorax: toward the head).
     """
     import mujoco
 
@@ -69,7 +77,11 @@ def npoa_angle_deg(problem: PredictiveProblem, qpos: NDArray[np.float64]) -> flo
     data = mujoco.MjData(model)
     data.qpos[:] = qpos
     mujoco.mj_kinematics(model, data)
-    foot = data.site(f"{problem.task.foot_area}_area").xmat.reshape(3, 3)[:2, 0]
+    if problem.task.body_line is not None:
+        tail, head = problem.task.body_line
+        foot = data.body(head).xpos[:2] - data.body(tail).xpos[:2]
+    else:
+        foot = data.site(f"{problem.task.foot_area}_area").xmat.reshape(3, 3)[:2, 0]
     line = problem.target[:2] - data.site("rifle_rear_sight").xpos[:2]
     foot, line = foot / np.linalg.norm(foot), line / np.linalg.norm(line)
     return float(np.degrees(np.arctan2(foot[0] * line[1] - foot[1] * line[0], foot @ line)))
@@ -204,6 +216,105 @@ def record(
                     per_frame[i, 1] = solution.wrenches[k, a, :3] * FORCE_ARROW_M_PER_N
         arrows[f"force/{name}"] = per_frame
     return record_motion(problem.human.mj_model, qpos, times, path, arrows=arrows)
+
+
+def chain_report(
+    name: str,
+    parts: list[tuple[PredictiveProblem, Solution, dict[str, Any]]],
+    n_parts: int,
+    joined: Solution,
+    figures: ContactFigures,
+) -> dict[str, Any]:
+    """The report of a chained task: the figures of the whole motion and of every part.
+
+    The natural point of aim angle and the aim error are those of the last part solved.
+    """
+    problem, _, last = parts[-1]
+    joint_tau = joined.tau[:, N_BASE:]
+    return {
+        "task": name,
+        "avatar": problem.human.avatar.name,
+        "target": problem.target.tolist(),
+        "npoa_angle_deg": last["npoa_angle_deg"],
+        "aim_error_deg": last["aim_error_deg"],
+        "effort": joined.effort,
+        "discomfort": joined.discomfort,
+        "objective": joined.objective,
+        "peak_torque": float(np.max(np.abs(joint_tau))),
+        "peak_torque_joint": JOINT_NAMES[int(np.argmax(np.max(np.abs(joint_tau), axis=0)))],
+        "min_ncm_margin": figures.min_ncm_margin_m,
+        "max_friction_ratio": figures.max_friction_ratio,
+        "ncm_violation_max": figures.ncm_violation_max,
+        "torsion_exact_satisfied": figures.torsion_satisfied,
+        "min_stability_margin": float(np.nanmin(figures.margins)),
+        "solver_status": joined.status,
+        "success": joined.success and len(parts) == n_parts,
+        "iterations": joined.iterations,
+        "solve_seconds": joined.seconds,
+        "max_constraint_violation": joined.max_violation,
+        "duration_s": float(joined.times[-1]),
+        "parts_solved": len(parts),
+        "parts": [{"name": p.task.name, **report} for p, _, report in parts],
+        "contact": problem.config.contact,
+        "stock_length_m": problem.human.rifle.stock_length,
+    }
+
+
+def write_chain_outputs(
+    parts: list[tuple[PredictiveProblem, Solution]],
+    joined: Solution,
+    figures: ContactFigures,
+    report: dict[str, Any],
+    out: Path,
+    reference_parts: int = 0,
+    reference_task: str = "",
+    frames_per_second: float = 20.0,
+) -> dict[str, Path]:
+    """Outputs of a chained task in ``out``.
+
+    report.json, joint plots and one recording of the whole motion (each frame drawn with its
+    part's rifle attachment); with ``reference_parts``, the first so many parts joined as the
+    reference of ``reference_task`` (``prone``: going prone, for ``predyn/Prone-v0``).
+    """
+    from predyn.optim.export import join_figures
+    from predyn.optim.solve import join_solutions
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    report_path = out / "report.json"
+    report_path.write_text(json.dumps(report, indent=2))
+    paths["report"] = report_path
+    problem = parts[-1][0]
+    joints, wrenches = plot_motion(problem, joined, out)
+    paths["joints plot"], paths["wrenches plot"] = joints, wrenches
+    if 0 < reference_parts <= len(parts):
+        first = parts[:reference_parts]
+        solution = join_solutions([s for _, s in first])
+        part_figures = [contact_figures(p, s) for p, s in first]
+        joined_figures = join_figures(
+            part_figures, [s.area_names for _, s in first], solution.area_names
+        )
+        reference = to_reference(first[-1][0], solution, joined_figures, task=reference_task)
+        paths["reference"] = reference.save(out / "reference.npz")
+    qpos, times, models = [], [], []
+    offset = 0.0
+    for problem_i, solution_i in parts:
+        grid = problem_i.grid
+        n = max(2, int(round(grid.duration * frames_per_second)) + 1)
+        t = np.linspace(0.0, grid.duration, n)
+        from predyn.optim.dynamics import qpos_from_coordinates
+
+        dense = grid.basis(t) @ grid.fit(solution_i.q)
+        qpos += [qpos_from_coordinates(row) for row in dense]
+        times += list(t + offset)
+        for t_k in t:
+            k = int(np.argmin(np.abs(grid.times - t_k)))
+            models.append(problem_i.humans[problem_i.node_attachment[k]].mj_model)
+        offset += grid.duration
+    paths["recording"] = record_motion(
+        models[0], np.array(qpos), np.array(times), out / "motion.rrd", frame_models=models
+    )
+    return paths
 
 
 def write_outputs(

@@ -172,3 +172,58 @@ def _solution(
         lam_g=np.asarray(out["lam_g"]).ravel(),
         lam_x=np.asarray(out["lam_x"]).ravel(),
     )
+
+
+def join_solutions(parts: list[Solution]) -> Solution:
+    """Consecutive solutions as one motion.
+
+    Times run on; each later part's first node (its rest posture, the last part's end) is
+    dropped; the areas are the union, in first-use order, off the ground (zero wrench) in the
+    parts that do not use them. Sums of effort, discomfort, objective, iterations and seconds;
+    the worst status and violation. The decision vector and multipliers are the last part's.
+    """
+    names = tuple(dict.fromkeys(n for p in parts for n in p.area_names))
+    rows: dict[str, list[NDArray[np.float64]]] = {
+        k: [] for k in ("times", "q", "qd", "qdd", "qpos", "tau")
+    }
+    wrenches, active = [], []
+    offset = 0.0
+    for i, p in enumerate(parts):
+        keep = slice(0 if i == 0 else 1, None)
+        rows["times"].append(p.times[keep] + offset)
+        for key in ("q", "qd", "qdd", "qpos", "tau"):
+            rows[key].append(getattr(p, key)[keep])
+        n = len(p.times[keep])
+        w = np.zeros((n, len(names), 6))
+        on = np.zeros((n, len(names)), dtype=bool)
+        for a, name in enumerate(p.area_names):
+            j = names.index(name)
+            w[:, j] = p.wrenches[keep, a]
+            on[:, j] = p.active[keep, a]
+        wrenches.append(w)
+        active.append(on)
+        offset += float(p.times[-1])
+    failed = [p for p in parts if not p.success]
+    last = parts[-1]
+    return Solution(
+        times=np.concatenate(rows["times"]),
+        q=np.concatenate(rows["q"]),
+        qd=np.concatenate(rows["qd"]),
+        qdd=np.concatenate(rows["qdd"]),
+        qpos=np.concatenate(rows["qpos"]),
+        tau=np.concatenate(rows["tau"]),
+        wrenches=np.concatenate(wrenches),
+        active=np.concatenate(active),
+        area_names=names,
+        effort=float(sum(p.effort for p in parts)),
+        discomfort=float(sum(p.discomfort for p in parts)),
+        objective=float(sum(p.objective for p in parts)),
+        status=failed[0].status if failed else last.status,
+        success=not failed,
+        iterations=int(sum(p.iterations for p in parts)),
+        seconds=float(sum(p.seconds for p in parts)),
+        max_violation=float(max(p.max_violation for p in parts)),
+        x=last.x,
+        lam_g=last.lam_g,
+        lam_x=last.lam_x,
+    )
