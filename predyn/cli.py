@@ -220,6 +220,31 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare_contact(args: argparse.Namespace) -> int:
+    from predyn.envs.human.model import HumanModel
+    from predyn.envs.tasks import InvalidTask
+    from predyn.optim.compare_contact import compare_task
+    from predyn.optim.predict import UnreachableTarget
+    from predyn.optim.problem import SolverConfig
+
+    avatar, rifle = _avatar_and_rifle(args)
+    out = Path(args.out)
+    try:
+        compare_task(
+            args.task,
+            HumanModel(avatar, rifle),
+            None if args.target is None else np.asarray(args.target),
+            out,
+            progress=print,
+            config=SolverConfig(mu=args.mu, max_iter=args.max_iter, print_level=0),
+        )
+    except (UnreachableTarget, InvalidTask) as err:
+        print(f"predyn compare-contact: error: {err}", file=sys.stderr)
+        return 2
+    print(f"report: {out / 'comparison.md'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``predyn`` tool."""
     parser = argparse.ArgumentParser(
@@ -250,7 +275,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Predict a motion with the predictive-dynamics solver and "
         "write reference.npz, report.json, plots and motion.rrd.",
     )
-    p.add_argument("task", choices=("aim", "kneel"), help="aim (standing) or kneel (then aim)")
+    p.add_argument(
+        "task",
+        choices=("aim", "kneel", "prone"),
+        help="aim (standing), kneel (then aim) or prone (stand, go prone, aim while prone: "
+        "three problems in a row; the rifle attachments are the task's)",
+    )
     p.add_argument(
         "--target",
         nargs=3,
@@ -279,6 +309,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/solve", help="output folder")
     p.set_defaults(func=_cmd_solve)
+
+    p = sub.add_parser(
+        "compare-contact",
+        help="ZMP-method wrenches against their NCM re-partition (seed ch. 9)",
+        description="Solve a task with the ZMP method, re-partition each node's ground "
+        "reaction among the same areas under the NCM, friction and torsion constraints, and "
+        "write comparison.md, comparison.json and plots (prone: the going-prone motion).",
+    )
+    p.add_argument("task", choices=("prone", "kneel", "aim"), help="the motion to compare")
+    p.add_argument(
+        "--target",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="target in the world, m (default: the task's)",
+    )
+    p.add_argument("--mu", type=float, default=0.8, help="ground friction coefficient")
+    p.add_argument("--max-iter", type=int, default=3000, help="IPOPT iteration limit")
+    _add_avatar_arguments(p)
+    p.add_argument("--out", default="results/compare-contact", help="output folder")
+    p.set_defaults(func=_cmd_compare_contact)
 
     p = sub.add_parser(
         "demo",
