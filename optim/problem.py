@@ -281,17 +281,7 @@ class PredictiveProblem:
             node_fn = final_fn if k == n_nodes - 1 else node_fns[self.node_attachment[k]]
             tau, pos, rot, world_points = node_fn(q, qd, qdd, local)
             if points:
-                clear = self.collisions.clearances(
-                    {p: world_points[:, i] for i, p in enumerate(points)}
-                )
-                constraints.append(
-                    Constraint(
-                        f"collision avoidance, node {k}",
-                        clear,
-                        np.zeros(clear.shape[0]),
-                        np.full(clear.shape[0], np.inf),
-                    )
-                )
+                constraints.append(self._clearance(f"node {k}", points, world_points))
             if points and k < n_nodes - 1 and self._dense_check(k):
                 # Midway to the next node as well, where collisions are likely (sec. 6.10).
                 t_mid = 0.5 * (grid.times[k] + grid.times[k + 1])
@@ -300,17 +290,7 @@ class PredictiveProblem:
                 *_, mid_points = node_fns[self.node_attachment[k]](
                     q_mid, zero, zero, sym.zeros(6, max(n_areas, 1))
                 )
-                clear = self.collisions.clearances(
-                    {p: mid_points[:, i] for i, p in enumerate(points)}
-                )
-                constraints.append(
-                    Constraint(
-                        f"collision avoidance, after node {k}",
-                        clear,
-                        np.zeros(clear.shape[0]),
-                        np.full(clear.shape[0], np.inf),
-                    )
-                )
+                constraints.append(self._clearance(f"after node {k}", points, mid_points))
             self.poses.append(
                 {name: (pos[:, i], ca.reshape(rot[:, i], 3, 3)) for i, name in enumerate(names)}
             )
@@ -654,6 +634,16 @@ class PredictiveProblem:
             ca.vertcat(head_rot[2, 2], head_rot[2, 0]),
             np.array([0.7, -LOOK_FORWARD_MAX_SIN]),
             np.array([1.0, LOOK_FORWARD_MAX_SIN]),
+        )
+
+    def _clearance(self, where: str, points: Any, world_points: Any) -> Constraint:
+        """Collision clearances of the task's pairs from the world positions of their points."""
+        clear = self.collisions.clearances({p: world_points[:, i] for i, p in enumerate(points)})
+        return Constraint(
+            f"collision avoidance, {where}",
+            clear,
+            np.zeros(clear.shape[0]),
+            np.full(clear.shape[0], np.inf),
         )
 
     def _dense_check(self, k: int) -> bool:

@@ -101,17 +101,10 @@ def aim_error_deg(problem: PredictiveProblem, qpos: NDArray[np.float64]) -> floa
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
-def build_report(
-    problem: PredictiveProblem, solution: Solution, figures: ContactFigures
-) -> dict[str, Any]:
-    """The figures of ``report.json``."""
+def _motion_figures(solution: Solution, figures: ContactFigures) -> dict[str, Any]:
+    """Effort, discomfort, torques and contact figures of a motion, for its report."""
     joint_tau = solution.tau[:, N_BASE:]
     return {
-        "task": problem.task.name,
-        "avatar": problem.human.avatar.name,
-        "target": problem.target.tolist(),
-        "npoa_angle_deg": npoa_angle_deg(problem, solution.qpos[-1]),
-        "aim_error_deg": aim_error_deg(problem, solution.qpos[-1]) if problem.task.aim else None,
         "effort": solution.effort,
         "discomfort": solution.discomfort,
         "objective": solution.objective,
@@ -122,6 +115,20 @@ def build_report(
         "ncm_violation_max": figures.ncm_violation_max,
         "torsion_exact_satisfied": figures.torsion_satisfied,
         "min_stability_margin": float(np.nanmin(figures.margins)),
+    }
+
+
+def build_report(
+    problem: PredictiveProblem, solution: Solution, figures: ContactFigures
+) -> dict[str, Any]:
+    """The figures of ``report.json``."""
+    return {
+        "task": problem.task.name,
+        "avatar": problem.human.avatar.name,
+        "target": problem.target.tolist(),
+        "npoa_angle_deg": npoa_angle_deg(problem, solution.qpos[-1]),
+        "aim_error_deg": aim_error_deg(problem, solution.qpos[-1]) if problem.task.aim else None,
+        **_motion_figures(solution, figures),
         "base_residual_max": float(np.max(np.abs(solution.tau[:, :N_BASE]))),
         "solver_status": solution.status,
         "success": solution.success,
@@ -230,23 +237,13 @@ def chain_report(
     The natural point of aim angle and the aim error are those of the last part solved.
     """
     problem, _, last = parts[-1]
-    joint_tau = joined.tau[:, N_BASE:]
     return {
         "task": name,
         "avatar": problem.human.avatar.name,
         "target": problem.target.tolist(),
         "npoa_angle_deg": last["npoa_angle_deg"],
         "aim_error_deg": last["aim_error_deg"],
-        "effort": joined.effort,
-        "discomfort": joined.discomfort,
-        "objective": joined.objective,
-        "peak_torque": float(np.max(np.abs(joint_tau))),
-        "peak_torque_joint": JOINT_NAMES[int(np.argmax(np.max(np.abs(joint_tau), axis=0)))],
-        "min_ncm_margin": figures.min_ncm_margin_m,
-        "max_friction_ratio": figures.max_friction_ratio,
-        "ncm_violation_max": figures.ncm_violation_max,
-        "torsion_exact_satisfied": figures.torsion_satisfied,
-        "min_stability_margin": float(np.nanmin(figures.margins)),
+        **_motion_figures(joined, figures),
         "solver_status": joined.status,
         "success": joined.success and len(parts) == n_parts,
         "iterations": joined.iterations,

@@ -146,4 +146,8 @@ def test_contact_results_equal_fresh_solves(env_id, policy, monkeypatch):
     env.close()
     assert sum(seen.values()) >= 10, seen
     if policy == "hold":
-        assert seen.get("effort", 0) >= 50, seen
+        # Held upright, the prone avatar can balance on its contacts only while its feet are
+        # flat (stage (a)); from stage (b) the balls of the feet alone cannot carry a standing
+        # body, so fewer of its steps reach the effort QP.
+        least = 10 if env_id == "predyn/Prone-v0" else 50
+        assert seen.get("effort", 0) >= least, seen
