@@ -61,10 +61,28 @@ class Link:
     body: int  # MuJoCo body id whose inertia (if any) this link carries
 
 
-def links_from_mujoco(model: mujoco.MjModel) -> tuple[list[Link], dict[int, int]]:
+def base_rotation(pitch_deg: float) -> NDArray[np.float64] | None:
+    """The fixed rotation ``R0`` of a base frame pitched by ``pitch_deg`` (``None`` for 0).
+
+    With it the base's Euler angles give ``R_pelvis = Rz(yaw) Ry(pitch) Rx(roll) R0``: a
+    body lying on its front (pelvis pitched 90 deg, where the Z-Y-X angles are singular) has
+    angles near zero about ``R0 = Ry(90 deg)``.
+    """
+    if pitch_deg == 0.0:
+        return None
+    a = np.radians(pitch_deg)
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def links_from_mujoco(
+    model: mujoco.MjModel, base: NDArray[np.float64] | None = None
+) -> tuple[list[Link], dict[int, int]]:
     """Chain of single-DOF links equivalent to ``model``; and the last link of every body.
 
-    The free joint becomes three prismatic (x, y, z) and three revolute (z, y, x) links.
+    The free joint becomes three prismatic (x, y, z) and three revolute (z, y, x) links; with
+    ``base`` (see :func:`base_rotation`) a fixed link of that rotation follows them and
+    carries the free body.
     """
     links: list[Link] = []
     last_link: dict[int, int] = {}
@@ -97,8 +115,15 @@ def links_from_mujoco(model: mujoco.MjModel) -> tuple[list[Link], dict[int, int]
             links.append(Link(parent, pos, rot, zero, False, mass, com, inertia, body))
             last_link[body] = len(links) - 1
             continue
+        free = any(
+            model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+            for j in range(
+                model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body]
+            )
+        )
+        carrier = free and base is not None  # a fixed link of the base rotation carries it
         for n, (axis, prismatic) in enumerate(axes):
-            first, final = n == 0, n == len(axes) - 1
+            first, final = n == 0, n == len(axes) - 1 and not carrier
             links.append(
                 Link(
                     parent if first else len(links) - 1,
@@ -112,6 +137,9 @@ def links_from_mujoco(model: mujoco.MjModel) -> tuple[list[Link], dict[int, int]
                     body,
                 )
             )
+        if carrier:
+            assert base is not None
+            links.append(Link(len(links) - 1, zero, base, zero, False, mass, com, inertia, body))
         last_link[body] = len(links) - 1
     return links, last_link
 
@@ -123,8 +151,13 @@ def _has_dof(link: Link) -> bool:
 class SymbolicDynamics:
     """Inverse dynamics ``tau(q, qd, qdd, wrenches)`` of a MuJoCo model as a CasADi function."""
 
-    def __init__(self, model: mujoco.MjModel, wrench_bodies: tuple[str, ...] = ()) -> None:
-        self.links, self.last_link = links_from_mujoco(model)
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        wrench_bodies: tuple[str, ...] = (),
+        base: NDArray[np.float64] | None = None,
+    ) -> None:
+        self.links, self.last_link = links_from_mujoco(model, base)
         self.dof_links = [i for i, link in enumerate(self.links) if _has_dof(link)]
         self.nv = len(self.dof_links)
         self.wrench_bodies = wrench_bodies
@@ -394,13 +427,29 @@ def quat_from_euler(euler: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
-def qpos_from_coordinates(q: NDArray[np.float64]) -> NDArray[np.float64]:
-    """MuJoCo ``qpos`` (quaternion base) from solver coordinates (Euler base)."""
+def _quat_of(rot: NDArray[np.float64]) -> NDArray[np.float64]:
+    out = np.empty(4)
+    mujoco.mju_mat2Quat(out, np.ascontiguousarray(rot).ravel())
+    return out
+
+
+def qpos_from_coordinates(
+    q: NDArray[np.float64], base: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
+    """MuJoCo ``qpos`` (quaternion base) from solver coordinates (Euler base, about ``base``)."""
     q = np.asarray(q, dtype=float)
-    return np.concatenate([q[:3], quat_from_euler(q[3:6]), q[6:]])
+    quat = quat_from_euler(q[3:6])
+    if base is not None:
+        quat = _quat_of(_quat_to_rot(quat) @ base)
+    return np.concatenate([q[:3], quat, q[6:]])
 
 
-def coordinates_from_qpos(qpos: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Solver coordinates (Euler base) from MuJoCo ``qpos``."""
+def coordinates_from_qpos(
+    qpos: NDArray[np.float64], base: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
+    """Solver coordinates (Euler base, about ``base``) from MuJoCo ``qpos``."""
     qpos = np.asarray(qpos, dtype=float)
-    return np.concatenate([qpos[:3], euler_from_quat(qpos[3:7]), qpos[7:]])
+    quat = qpos[3:7]
+    if base is not None:
+        quat = _quat_of(_quat_to_rot(quat) @ base.T)
+    return np.concatenate([qpos[:3], euler_from_quat(quat), qpos[7:]])

@@ -107,14 +107,22 @@ def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFi
 
 
 def mujoco_velocities(
-    q: NDArray[np.float64], qd: NDArray[np.float64], qdd: NDArray[np.float64]
+    q: NDArray[np.float64],
+    qd: NDArray[np.float64],
+    qdd: NDArray[np.float64],
+    base: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """MuJoCo ``qvel`` and ``qacc`` from solver coordinates (Euler base) and their rates."""
+    """MuJoCo ``qvel`` and ``qacc`` from solver coordinates and their rates.
+
+    The Euler angles are about ``base`` (if any); MuJoCo's angular rates are in the pelvis
+    frame, ``base^T`` of the Euler one.
+    """
     qvel, qacc = qd.copy(), qdd.copy()
     e = euler_rate_matrix(q[3:6])
     e_dot = euler_rate_matrix_dot(q[3:6], qd[3:6])
-    qvel[3:6] = e @ qd[3:6]
-    qacc[3:6] = e @ qdd[3:6] + e_dot @ qd[3:6]
+    to_pelvis = np.eye(3) if base is None else base.T
+    qvel[3:6] = to_pelvis @ e @ qd[3:6]
+    qacc[3:6] = to_pelvis @ (e @ qdd[3:6] + e_dot @ qd[3:6])
     return qvel, qacc
 
 
@@ -130,7 +138,7 @@ def to_reference(
     ``task`` names the reference's task (by default the problem's).
     """
     vel = [
-        mujoco_velocities(q, qd, qdd)
+        mujoco_velocities(q, qd, qdd, problem.base)
         for q, qd, qdd in zip(solution.q, solution.qd, solution.qdd, strict=True)
     ]
     solver = {

@@ -10,6 +10,7 @@ from predyn.envs.human.model import HumanModel
 from predyn.envs.human.rifle import Rifle
 from predyn.optim.dynamics import (
     SymbolicDynamics,
+    base_rotation,
     coordinates_from_qpos,
     euler_rate_matrix,
     euler_rate_matrix_dot,
@@ -24,14 +25,16 @@ def setup():
     return human, dyn
 
 
-def _pinocchio_state(q, qd, qdd):
-    """Pinocchio (q, v, a) and the map S with v = S qd, for solver coordinates."""
-    qpos = qpos_from_coordinates(q)
+def _pinocchio_state(q, qd, qdd, base=None):
+    """Pinocchio (q, v, a) and the map S with v = S qd, for solver coordinates (Euler angles
+    about the fixed base rotation ``base``, if any)."""
+    qpos = qpos_from_coordinates(q, base)
     rot = np.empty(9)
     mujoco.mju_quat2Mat(rot, qpos[3:7])
     rot = rot.reshape(3, 3)
-    e = euler_rate_matrix(q[3:6])
-    e_dot = euler_rate_matrix_dot(q[3:6], qd[3:6])
+    to_pelvis = np.eye(3) if base is None else base.T
+    e = to_pelvis @ euler_rate_matrix(q[3:6])
+    e_dot = to_pelvis @ euler_rate_matrix_dot(q[3:6], qd[3:6])
     v_lin, omega = rot.T @ qd[:3], e @ qd[3:6]
     a_lin = rot.T @ qdd[:3] - np.cross(omega, v_lin)
     domega = e @ qdd[3:6] + e_dot @ qd[3:6]
@@ -62,6 +65,33 @@ def test_torques_match_pinocchio(setup):
         qp, v, a, s = _pinocchio_state(q, qd, qdd)
         tau_pin = s.T @ pin.rnea(pmodel, pdata, qp, v, a)
         np.testing.assert_allclose(tau, tau_pin, rtol=0, atol=1e-9 * np.abs(tau_pin).max())
+
+
+def test_torques_about_a_pitched_base_match_pinocchio(setup):
+    """Angles about a base pitched 90 deg (lying on the front): the same torques as Pinocchio,
+    the same site poses as MuJoCo, and the coordinates survive a round trip near pitch 90."""
+    human, _ = setup
+    base = base_rotation(90.0)
+    dyn = SymbolicDynamics(human.mj_model, base=base)
+    pmodel, pdata = human.pin_model, human.pin_model.createData()
+    model, data = human.mj_model, mujoco.MjData(human.mj_model)
+    site = dyn.site_function("cyclopean_eye")
+    rng = np.random.default_rng(7)
+    zeros_w, zeros_p = np.zeros((6, 1)), np.zeros((3, 1))
+    for _ in range(6):
+        q, qd, qdd = _random(rng, model, dyn.nv)
+        q[4] = rng.uniform(-0.3, 0.3)  # near the prone posture: absolute pitch 73-107 deg
+        tau = np.asarray(dyn.inverse_dynamics(q, qd, qdd, zeros_w, zeros_p)).ravel()
+        qp, v, a, s = _pinocchio_state(q, qd, qdd, base)
+        tau_pin = s.T @ pin.rnea(pmodel, pdata, qp, v, a)
+        np.testing.assert_allclose(tau, tau_pin, rtol=0, atol=1e-9 * np.abs(tau_pin).max())
+        qpos = qpos_from_coordinates(q, base)
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        pos, rot = (np.asarray(v) for v in site(q))
+        np.testing.assert_allclose(pos.ravel(), data.site("cyclopean_eye").xpos, atol=1e-12)
+        np.testing.assert_allclose(rot, data.site("cyclopean_eye").xmat.reshape(3, 3), atol=1e-12)
+        np.testing.assert_allclose(coordinates_from_qpos(qpos, base), q, atol=1e-9)
 
 
 def test_external_wrenches_match_pinocchio(setup):
