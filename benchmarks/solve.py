@@ -1,6 +1,6 @@
 """Solve times of the predictive-dynamics solver, cold and warm-started, and its contact checks.
 
-    python benchmarks/solve.py [--tasks aim kneel] [--coarse]
+    python benchmarks/solve.py [--tasks aim kneel prone] [--coarse]
 
 For each task at its default target: the time to build the NLP and its exact derivatives, the
 cold solve (from the inverse-kinematics guess) and a warm solve from that solution for a
@@ -9,7 +9,9 @@ friction (mu = 0.8) and torsion to 1e-6 of body weight; and the natural-point-of
 to the seed's (about 30 degrees standing, 42 kneeling) and the field manual's (45 kneeling).
 With ``--zmp``, the same task is solved with the ZMP method too (sec. 4.6) and the ratio of
 the two efforts and the ZMP method's NCM violations are printed (the seed's chapter 9
-comparison, on our own motion).
+comparison, on our own motion). ``prone`` (stand, go prone, aim while prone: three problems in
+a row) is solved cold only: the time of each part and of the whole against the goal of 15
+minutes, and the natural point of aim (body line to target line, seed ~54 deg).
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from predyn.envs.tasks import get_task
 from predyn.optim.predict import predict
 from predyn.optim.problem import SolverConfig
 
-SEED_NPOA_DEG = {"aim": 30.0, "kneel": 42.0}
+SEED_NPOA_DEG = {"aim": 30.0, "kneel": 42.0, "prone": 54.0}
+PRONE_GOAL_S = 15 * 60.0
 FIELD_MANUAL_NPOA_DEG = {"kneel": 45.0}
 NEIGHBOUR_OFFSET_M = np.array([0.0, 0.5, 0.1])
 
@@ -32,13 +35,18 @@ NEIGHBOUR_OFFSET_M = np.array([0.0, 0.5, 0.1])
 def main() -> None:
     """Run the benchmark and print one block per task."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=["aim"], choices=["aim", "kneel"])
+    parser.add_argument(
+        "--tasks", nargs="+", default=["aim"], choices=["aim", "kneel", "prone"]
+    )
     parser.add_argument("--coarse", action="store_true", help="5 nodes, 4 control points")
     parser.add_argument("--zmp", action="store_true", help="also solve with the ZMP method")
     args = parser.parse_args()
     grid = {"n_nodes": 5, "n_control": 4} if args.coarse else {}
     human = HumanModel()
     for name in args.tasks:
+        if name == "prone":
+            prone(human, SolverConfig(**grid))
+            continue
         task = get_task(name)
         config = SolverConfig(**grid)
         start = time.perf_counter()
@@ -74,6 +82,22 @@ def main() -> None:
                   f"{zmp.figures.ncm_violation_max:.1f} N, smallest NCM margin "
                   f"{zmp.figures.min_ncm_margin_m * 1000:.0f} mm (NCM method: "
                   f"{cold.figures.min_ncm_margin_m * 1000:.1f} mm)")
+
+
+def prone(human: HumanModel, config: SolverConfig) -> None:
+    """Stand, go prone, aim while prone, cold: each part's time and the whole's."""
+    start = time.perf_counter()
+    result = predict("prone", human, None, config)
+    total = time.perf_counter() - start
+    print(f"== prone ({len(result.parts)} of 3 parts solved)")
+    for problem, solution in result.parts:
+        print(f"{problem.task.name}: {solution.status}, {solution.iterations} iterations, "
+              f"solve {solution.seconds:.1f} s, largest violation {solution.max_violation:.1e}")
+    goal = "met" if total <= PRONE_GOAL_S and result.report["success"] else "not met"
+    print(f"whole: {total:.0f} s with the builds (goal {PRONE_GOAL_S / 60:.0f} min: {goal})")
+    if result.report["success"]:
+        print(f"natural point of aim: {result.report['npoa_angle_deg']:.1f} deg "
+              f"(seed ~{SEED_NPOA_DEG['prone']:.0f} deg)")
 
 
 if __name__ == "__main__":

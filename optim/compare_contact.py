@@ -825,9 +825,27 @@ def compare_task(
     config = replace(config or SolverConfig(), contact="zmp")
     zmp_out = None if out is None else out / "zmp"
     if task_name in CHAINS:
-        # The chained task's contact-rich part (prone: going prone, its two problems).
+        # The chained task's contact-rich part (prone: going prone, its two problems), solved
+        # with NCM first: its motion starts the ZMP-method solve of each part.
+        progress("the motion with the NCM method first, as the ZMP method's initial guess")
+        ncm = predict_chain(
+            task_name,
+            human,
+            target,
+            replace(config, contact="ncm"),
+            None,
+            progress,
+            n_parts=COMPARED_PARTS,
+        )
         prediction = predict_chain(
-            task_name, human, target, config, zmp_out, progress, n_parts=COMPARED_PARTS
+            task_name,
+            human,
+            target,
+            config,
+            zmp_out,
+            progress,
+            n_parts=COMPARED_PARTS,
+            guesses=ncm.parts,
         )
         segments = list(prediction.parts)
     else:

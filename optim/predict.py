@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import NamedTuple
@@ -77,6 +77,14 @@ def initial_final_pose(
 
 CHAINS: dict[str, tuple[TaskSpec, ...]] = {"prone": STAND_PRONE_AIM}
 """Tasks solved as a sequence of problems, each starting at rest where the last one ends."""
+
+
+CHAIN_OBJECTIVE_CHANGE = 1e-3
+"""A part of a chained task may stop "acceptable" (constraints met to ``constraint_tol``,
+optimality error under ``acceptable_tol`` for ``acceptable_iter`` iterates) while its objective
+still drifts by up to this share per iteration: going prone 1 (15 nodes) is feasible to 1e-7
+with an optimality error of 6e-4 after ~900 iterations, its objective then falling 0.1 % per
+ten iterations."""
 
 
 def predict(
@@ -191,10 +199,13 @@ def predict_chain(
     out: Path | None = None,
     progress: Callable[[str], object] = lambda _: None,
     n_parts: int | None = None,
+    guesses: Sequence[tuple[PredictiveProblem, Solution]] = (),
 ) -> Prediction:
     """Solve the parts of a chained task in order (``prone``: stand, go prone, aim prone).
 
     ``n_parts`` solves only the first so many parts (``prone``: 2 is going prone alone).
+    ``guesses`` (solved parts of the same chain, e.g. with the other contact model) start the
+    parts they cover from their motions instead of inverse-kinematics postures.
 
     Each part after the first starts at rest in the posture where the last one ended, so
     position, velocity and acceleration are continuous where they meet (seed sec. 6.4: the
@@ -204,7 +215,7 @@ def predict_chain(
     lists every part, and each part's outputs are written into a folder of its own.
     """
     parts = CHAINS[chain_name][:n_parts]
-    config = config or SolverConfig()
+    config = replace(config or SolverConfig(), acceptable_obj_change_tol=CHAIN_OBJECTIVE_CHANGE)
     target_v = np.asarray(parts[-1].default_target if target is None else target, dtype=float)
     check_target(parts[-1], target_v)
     results: list[Prediction] = []
@@ -217,10 +228,14 @@ def predict_chain(
             f"  {problem.x.shape[0]} variables, {problem.g.shape[0]} constraints, "
             f"{problem.grid.n_nodes} nodes ({time.perf_counter() - t0:.1f} s)"
         )
-        guess = chain_guess(human, task, target_v, start_qpos)
-        if task.start == "standing":
-            guess = _final_posture(human, task, target_v, config, guess, progress)
-        solution = solve(problem, problem.initial_guess(guess))
+        # The inverse-kinematics end posture keeps the feet where the standing start has them
+        # (they stay down from the start); a freely solved final posture would move them.
+        if i < len(guesses):
+            other, other_solution = guesses[i]
+            x0 = problem.pack(*other.unpack(other_solution.x))
+        else:
+            x0 = problem.initial_guess(chain_guess(human, task, target_v, start_qpos))
+        solution = solve(problem, x0)
         progress(
             f"  {solution.status} after {solution.iterations} iterations, "
             f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"

@@ -49,6 +49,7 @@ from predyn.optim.collision import CollisionPairs
 from predyn.optim.dynamics import (
     N_BASE,
     SymbolicDynamics,
+    base_rotation,
     coordinates_from_qpos,
     qpos_from_coordinates,
 )
@@ -124,6 +125,8 @@ class SolverConfig:
     """IPOPT stops "acceptable" after ``acceptable_iter`` iterates within this optimality
     error, with the constraints still met to ``constraint_tol`` and the objective settled."""
     acceptable_iter: int = 10
+    acceptable_obj_change_tol: float = 1e-5
+    """... and with the objective changing by less than this share per iteration."""
     constraint_tol: float = 1e-6
     """Largest constraint violation of a solution (IPOPT's ``constr_viol_tol``)."""
     hessian: Literal["exact", "limited-memory"] = "exact"
@@ -198,7 +201,15 @@ class PredictiveProblem:
         }
         self.human = self.humans[self.node_attachment[-1]]
         bodies = tuple(a.body for a in self.body_areas)
-        self.dyns = {a: SymbolicDynamics(h.mj_model, bodies) for a, h in self.humans.items()}
+        self._start_fixed = task.start in ("standing", "given")
+        """The start posture is fixed up to the heading: the kinematic rows of node 0 (contact,
+        ground, collision, hand and head) are then constants or invariant to the heading, and
+        are left out (kept, they would repeat the start rows: a rank-deficient Jacobian)."""
+        self.base = base_rotation(task.base_pitch_deg)
+        """Fixed rotation of the base frame the Euler angles are about (``None``: the pelvis)."""
+        self.dyns = {
+            a: SymbolicDynamics(h.mj_model, bodies, self.base) for a, h in self.humans.items()
+        }
         self.dyn = self.dyns[self.node_attachment[-1]]
         self.nv = self.dyn.nv
         self.active = task.contact_matrix(self.grid.times)  # (n_nodes, n_areas)
@@ -280,7 +291,7 @@ class PredictiveProblem:
             names = final if k == n_nodes - 1 else regular
             node_fn = final_fn if k == n_nodes - 1 else node_fns[self.node_attachment[k]]
             tau, pos, rot, world_points = node_fn(q, qd, qdd, local)
-            if points:
+            if points and not (k == 0 and self._start_fixed):
                 constraints.append(self._clearance(f"node {k}", points, world_points))
             if points and k < n_nodes - 1 and self._dense_check(k):
                 # Midway to the next node as well, where collisions are likely (sec. 6.10).
@@ -337,7 +348,7 @@ class PredictiveProblem:
         # The hand and head rows that hold for a while (the last node of an aiming task aims
         # in full instead); not while the left hand itself holds the rifle (attachment 3).
         last = n_nodes - 1 if self.task.aim else n_nodes
-        for k in range(last):
+        for k in range(int(self._start_fixed), last):
             share = grid.times[k] / grid.duration
             if _within(share, hand_hold) and self.node_attachment[k] != 3:
                 constraints += self._left_hand_constraints(k)
@@ -478,6 +489,9 @@ class PredictiveProblem:
                 first = k
                 p0, r0 = self.poses[first][f"{area.name}_area"]
                 while k < len(col) and col[k]:
+                    if k == 0 and self._start_fixed:
+                        k += 1  # implied by the start posture (see _start_fixed)
+                        continue
                     pk, rk = self.poses[k][f"{area.name}_area"]
                     label = f"{area.name} on the ground, node {k}"
                     rests_on_sole = sole in index and self.active[k, index[sole]]
@@ -511,7 +525,9 @@ class PredictiveProblem:
 
     def _ground_constraints(self) -> list[Constraint]:
         heights = [
-            self.poses[k][name][0][2] for k in range(self.grid.n_nodes) for name in GROUND_SITES
+            self.poses[k][name][0][2]
+            for k in range(int(self._start_fixed), self.grid.n_nodes)
+            for name in GROUND_SITES
         ]
         g = ca.vertcat(*heights)
         return [
@@ -522,7 +538,7 @@ class PredictiveProblem:
 
     def _boundary_constraints(self, control: Any) -> list[Constraint]:
         grid = self.grid
-        start = coordinates_from_qpos(self.start_qpos)
+        start = coordinates_from_qpos(self.start_qpos, self.base)
         b1, b2, b0 = ca.DM(grid.b1), ca.DM(grid.b2), ca.DM(grid.b0)
         q0 = (b0[0, :] @ control).T
         out = [
@@ -783,16 +799,16 @@ class PredictiveProblem:
         ground-fixed area (the task's foot) lies where ``final_qpos`` puts it; then the whole
         guess is moved so that it starts where the avatar stands.
         """
-        final = coordinates_from_qpos(final_qpos)
+        final = coordinates_from_qpos(final_qpos, self.base)
         if self.task.start == "standing":
-            start = coordinates_from_qpos(self._aligned_start(final_qpos))
+            start = coordinates_from_qpos(self._aligned_start(final_qpos), self.base)
             assert self.start_qpos is not None  # set in __post_init__
             shift = self.start_qpos[:2] - start[:2]  # the whole guess moves to the start spot
             start[:2] += shift
             final[:2] += shift
         elif self.task.start == "given":
             assert self.start_qpos is not None  # set in __post_init__
-            start = coordinates_from_qpos(self.start_qpos)
+            start = coordinates_from_qpos(self.start_qpos, self.base)
         else:
             start = final.copy()
         final[3] = start[3] + np.arctan2(np.sin(final[3] - start[3]), np.cos(final[3] - start[3]))
@@ -837,7 +853,7 @@ class PredictiveProblem:
             return data.site(site).xpos[:2].copy(), float(np.arctan2(rot[1, 0], rot[0, 0]))
 
         assert self.start_qpos is not None  # set in __post_init__
-        start = coordinates_from_qpos(self.start_qpos)
+        start = coordinates_from_qpos(self.start_qpos, self.base)
         p_start, yaw_start = foot_pose(self.start_qpos)
         p_final, yaw_final = foot_pose(final_qpos)
         turn = yaw_final - yaw_start
@@ -845,4 +861,4 @@ class PredictiveProblem:
         rot = np.array([[c, -s], [s, c]])
         start[:2] = p_final + rot @ (start[:2] - p_start)
         start[3] += turn
-        return qpos_from_coordinates(start)
+        return qpos_from_coordinates(start, self.base)

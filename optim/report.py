@@ -210,7 +210,7 @@ def record(
     q_dense = grid.basis(times) @ grid.fit(solution.q)
     from predyn.optim.dynamics import qpos_from_coordinates
 
-    qpos = np.array([qpos_from_coordinates(row) for row in q_dense])
+    qpos = np.array([qpos_from_coordinates(row, problem.base) for row in q_dense])
     arrows = {}
     for a, name in enumerate(solution.area_names):
         per_frame = np.zeros((frames, 2, 3))
@@ -302,7 +302,7 @@ def write_chain_outputs(
         from predyn.optim.dynamics import qpos_from_coordinates
 
         dense = grid.basis(t) @ grid.fit(solution_i.q)
-        qpos += [qpos_from_coordinates(row) for row in dense]
+        qpos += [qpos_from_coordinates(row, problem_i.base) for row in dense]
         times += list(t + offset)
         for t_k in t:
             k = int(np.argmin(np.abs(grid.times - t_k)))

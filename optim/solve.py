@@ -13,8 +13,6 @@ from predyn.optim.dynamics import N_BASE, qpos_from_coordinates
 from predyn.optim.problem import PredictiveProblem
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-ACCEPTABLE_OBJECTIVE_CHANGE = 1e-5
-"""An acceptable iterate also needs the objective to change by less than this (relative)."""
 
 
 class SolveFailed(RuntimeError):
@@ -54,7 +52,7 @@ def _ipopt_options(problem: PredictiveProblem, warm: bool) -> dict[str, Any]:
         "ipopt.constr_viol_tol": cfg.constraint_tol,
         "ipopt.acceptable_tol": cfg.acceptable_tol,
         "ipopt.acceptable_iter": cfg.acceptable_iter,
-        "ipopt.acceptable_obj_change_tol": ACCEPTABLE_OBJECTIVE_CHANGE,
+        "ipopt.acceptable_obj_change_tol": cfg.acceptable_obj_change_tol,
         "ipopt.acceptable_constr_viol_tol": cfg.constraint_tol,
         "ipopt.print_level": cfg.print_level,
         "ipopt.hessian_approximation": cfg.hessian,
@@ -155,7 +153,7 @@ def _solution(
         q=q,
         qd=qd,
         qdd=qdd,
-        qpos=np.array([qpos_from_coordinates(row) for row in q]),
+        qpos=np.array([qpos_from_coordinates(row, problem.base) for row in q]),
         tau=tau,
         wrenches=wrenches,
         active=problem.active.copy(),

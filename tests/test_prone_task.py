@@ -56,7 +56,7 @@ def test_aim_prone_switches_attachment_2_3_1_with_one_continuity_block_each(
 
 def _constant_motion(problem: PredictiveProblem, qpos: np.ndarray) -> np.ndarray:
     """Decision vector of a motion resting at ``qpos`` (every control point the same)."""
-    q = coordinates_from_qpos(qpos)
+    q = coordinates_from_qpos(qpos, problem.base)
     control = np.tile(q, (problem.grid.n_control, 1))
     wrench = np.zeros((6 * len(problem.area_names), problem.grid.n_nodes))
     return problem.pack(control, wrench)
@@ -155,7 +155,7 @@ def test_dense_collision_rows_are_the_clearances_midway_between_nodes(
     # A motion that moves: start and end postures differ in the arms.
     a, b = human.standing_qpos(), human.standing_qpos()
     b[7:] += 0.3
-    qa, qb = coordinates_from_qpos(a), coordinates_from_qpos(b)
+    qa, qb = coordinates_from_qpos(a, problem.base), coordinates_from_qpos(b, problem.base)
     s = np.linspace(0.0, 1.0, problem.grid.n_control)[:, None]
     control = qa[None, :] + s * (qb - qa)[None, :]
     x = problem.pack(control, np.zeros((6 * len(problem.area_names), problem.grid.n_nodes)))
@@ -166,7 +166,7 @@ def test_dense_collision_rows_are_the_clearances_midway_between_nodes(
 
     m = problem.humans[problem.node_attachment[k]].mj_model
     d = mujoco.MjData(m)
-    d.qpos[:] = qpos_from_coordinates(q_mid)
+    d.qpos[:] = qpos_from_coordinates(q_mid, problem.base)
     mujoco.mj_kinematics(m, d)
     world = {}
     for body, local in problem.collisions.body_points():
@@ -217,3 +217,33 @@ def test_joined_parts_run_on_in_time_and_keep_each_areas_wrenches(
     assert not joined.active[:4, 2].any()
     np.testing.assert_allclose(joined.wrenches[4:, 1], 2.0)
     assert joined.effort == 3.0 and joined.iterations == 6 and joined.success
+
+
+@pytest.mark.slow
+def test_longer_stock_moves_the_eye_back_from_the_sight_in_the_prone_firing_posture() -> None:
+    """Seed table 6.14 on the prone firing posture (the last part's contacts held still, solved
+    for each length of pull): a longer stock puts the rear sight further from the shoulder
+    that holds the butt, and the eye follows it only part of the way: it sits further behind
+    the rear sight, by less than the stock grew. Every posture aims exactly."""
+    from predyn.envs.human.poses import prone_aim_pose
+    from predyn.envs.human.rifle import Rifle
+    from predyn.optim.predict import solve_final_posture
+    from predyn.optim.report import aim_error_deg
+
+    target = np.array(AIM_PRONE.default_target)
+    lengths = (0.31, 0.33, 0.38)  # seed: retracted 2 cm, default, extended 5 cm
+    relief = []
+    for length in lengths:
+        human = HumanModel(rifle=Rifle(stock_length_m=length))
+        guess = prone_aim_pose(human, tuple(target)).qpos
+        problem, solution = solve_final_posture(human, AIM_PRONE, target, None, guess)
+        assert solution.success, solution.status
+        assert aim_error_deg(problem, solution.qpos[-1]) < 1e-3
+        model = problem.human.mj_model
+        data = mujoco.MjData(model)
+        data.qpos[:] = solution.qpos[-1]
+        mujoco.mj_kinematics(model, data)
+        eye, rear = data.site("cyclopean_eye").xpos, data.site("rifle_rear_sight").xpos
+        relief.append(float(np.linalg.norm(eye - rear)))
+    assert relief[0] < relief[1] < relief[2], relief
+    assert relief[2] - relief[0] < lengths[2] - lengths[0], relief

@@ -108,13 +108,16 @@ GOING_PRONE_1 = PRONE.part(
     (0.0, 0.5),
     "going_prone_1",
     description="Going prone, problem 1 (table 6.2): down on both knees, rifle butt down.",
+    start="given",  # standing at the origin facing +x: turned 30 deg right of the target
     left_hand_on_rifle=(_share(3.5) / 0.5, 1.0),  # from stage (c): the knees down
     look_forward=(0.0, 1.0),
-    n_control=11,
-    n_nodes=11,
+    n_control=15,
+    n_nodes=15,
 )
 """Stages (a)-(d), looking forward; the left hand under the barrel once the knees are down
-(from the standing start, left arm down, it has stages (a) and (b) to get there)."""
+(from the standing start, left arm down, it has stages (a) and (b) to get there). 15 nodes as
+15 control points: with 11, IPOPT reached the constraints but stalled there, its dual residual
+oscillating."""
 
 GOING_PRONE_2 = PRONE.part(
     (0.5, 1.0),
@@ -122,8 +125,8 @@ GOING_PRONE_2 = PRONE.part(
     description="Going prone, problem 2 (table 6.3): left hand, then right elbow down.",
     start="given",
     look_forward=(0.0, 1.0),
-    n_control=11,
-    n_nodes=11,
+    n_control=15,
+    n_nodes=15,
 )
 """Stages (d)-(h), from the end of problem 1; the left hand lets go of the barrel (stage 4)."""
 
@@ -148,13 +151,13 @@ AIM_PRONE = TaskSpec(
     collisions=(
         ("rifle_fore", "head"),
         ("rifle_fore", "torso"),
-        ("rifle_fore", "right_forearm"),
         ("left_leg", "right_leg"),
     ),
     dense_collision=(0.3, 1.0),
     default_target=PRONE_TARGET_M,
     start="given",
     body_line=("pelvis", "thorax_upper"),
+    base_pitch_deg=90.0,
     n_control=13,
     n_nodes=13,
 )

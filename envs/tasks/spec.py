@@ -82,6 +82,9 @@ class TaskSpec:
     body_line: tuple[str, str] | None = None
     """Two bodies whose horizontal line is the body line of the natural point of aim angle
     (seed sec. 6.12, prone); ``None`` measures it along :attr:`foot_area` instead."""
+    base_pitch_deg: float = 0.0
+    """Pitch of the frame the solver's base angles are measured about: 90 for a body lying on
+    its front (the Z-Y-X angles are singular at a pitch of 90 deg)."""
     n_control: int = 8
     n_nodes: int = 16
 
