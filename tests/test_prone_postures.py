@@ -23,6 +23,7 @@ from predyn.envs.human.poses import (
     PRONE_TARGET_M,
     SUPPORT_BUTT_HEIGHT_M,
     SUPPORT_PELVIS_MAX_HEIGHT_M,
+    AxesAligned,
     HeightBounds,
     PointsApart,
     SiteAxisCone,
@@ -31,6 +32,8 @@ from predyn.envs.human.poses import (
     knees_down,
     prone_aim_pose,
     prone_postures,
+    rifle_hold_tasks,
+    supported_pose,
 )
 
 AVATARS = ("santos", "sophia")
@@ -258,6 +261,14 @@ def test_one_sided_task_jacobians_match_finite_differences():
         HeightBounds("above", 1.0, None, ("left_grasp", "rifle_muzzle"), lower=3.0),
         HeightBounds("below", 1.0, None, ("head_top",), upper=0.2),
         PointsApart("apart", 1.0, None, ("rifle_butt", "left_grasp"), ("head_top",), 5.0),
+        AxesAligned(
+            "axes",
+            1.0,
+            None,
+            site_a="left_grasp",
+            body_b="rifle",
+            axes=(((0.0, 0.0, -1.0), (1.0, 0.0, 0.0)), ((0.0, -1.0, 0.0), (0.0, 0.0, 1.0))),
+        ),
     ]
     data = mujoco.MjData(model)
     eps = 1e-6
@@ -295,3 +306,93 @@ def test_one_sided_tasks_are_zero_when_met():
         r, jac = task.residual(model, data)
         assert np.all(r == 0.0) and np.all(jac == 0.0), task.name
         assert task.error(model, data) == 0.0, task.name
+
+
+@pytest.mark.parametrize(("holding", "taking"), [(2, 3), (3, 1)])
+def test_at_a_hand_over_both_attachments_put_the_rifle_in_the_same_place(holding, taking):
+    """The two holds of a hand-over (seed sec. 6.9), measured on the two MJCF models.
+
+    The posture is solved on the model of the old attachment; on the model of the new one, where
+    the rifle hangs from the other hand, MuJoCo must put it in the same place.
+    """
+    human = HumanModel()
+    poses = prone_postures(human)
+    areas = AREAS_DOWN["prone_aim"]
+    down = {a: tuple(v) for a, v in _ground_xy(human, poses["prone_aim"].qpos, areas).items()}
+    # As aim while prone uses it: knees and right elbow where they are, hips and left elbow
+    # near where they are.
+    keep = {a: xy for a, xy in down.items() if "knee" in a or a == "right_elbow_area"}
+    pose = supported_pose(
+        human, holding, poses["prone_aim"].qpos, areas, keep, near=down, taking=taking
+    )
+    # The spine and wrists reach their ranges: the holds are met nearly, not exactly (the
+    # solver's continuity rows finish the job).
+    assert pose.result.errors[f"{_side(taking)}_hand_holds_{_point(taking)}"] < 3.0
+    assert pose.result.errors[f"{_side(taking)}_hand_at_{_point(taking)}"] < 0.03
+    frames = []
+    for attachment in (holding, taking):
+        model = _model(human, attachment)
+        data = _forward(model, pose.qpos)
+        frames.append((data.body("rifle").xpos.copy(), data.body("rifle").xmat.reshape(3, 3)))
+    (p_old, r_old), (p_new, r_new) = frames
+    assert np.linalg.norm(p_old - p_new) < 0.04
+    turn = np.degrees(np.arccos(np.clip((np.trace(r_old.T @ r_new) - 1.0) / 2.0, -1.0, 1.0)))
+    assert turn < 4.0
+    model = _model(human, holding)
+    data = _forward(model, pose.qpos)
+    for name in areas:
+        assert abs(_site(model, data, name)[2]) < 2 * HEIGHT_TOLERANCE_M, name
+
+
+@pytest.mark.parametrize(("holding", "taking"), [(1, 2), (2, 3), (3, 1), (1, 3)])
+def test_hold_residuals_are_the_rifle_jump_between_the_two_models(holding, taking):
+    """At any posture, the hold tasks' residuals are how far the rifle jumps between the MJCF
+    models of the two attachments: its held point, and its axes, in the two models."""
+    human = HumanModel()
+    rng = np.random.default_rng(holding * 10 + taking)
+    old, new = _model(human, holding), _model(human, taking)
+    tasks = rifle_hold_tasks(replace(human, rifle=replace(human.rifle, attachment=holding)), taking)
+    point = f"rifle_{_point(taking)}"
+    for _ in range(5):
+        q = human.standing_qpos()
+        q[7:] = rng.uniform(-0.5, 0.5, old.nq - 7)
+        d_old, d_new = _forward(old, q), _forward(new, q)
+        r_pos, _ = tasks[0].residual(old, d_old)
+        np.testing.assert_allclose(r_pos, _site(new, d_new, point) - _site(old, d_old, point),
+                                   atol=1e-9)
+        r_axes, _ = tasks[1].residual(old, d_old)
+        r_old, r_new = (d.body("rifle").xmat.reshape(3, 3) for d in (d_old, d_new))
+        jump = np.concatenate([r_new[:, 0] - r_old[:, 0], r_new[:, 2] - r_old[:, 2]])
+        np.testing.assert_allclose(r_axes, jump, atol=1e-9)
+
+
+def _side(attachment: int) -> str:
+    return "left" if attachment == 3 else "right"
+
+
+def _point(attachment: int) -> str:
+    return {1: "pistol_grip", 2: "stock_wrist", 3: "handguard"}[attachment]
+
+
+def _ground_xy(human, qpos, areas):
+    model = _model(human, 1)
+    data = _forward(model, qpos)
+    return {a: _site(model, data, a)[:2] for a in areas}
+
+
+def test_type_3_holds_the_barrel_from_below_palm_up():
+    """Attachment type 3 (left hand on the barrel, table 6.8): under it, fingers along the bore,
+    the palm up and rolled toward the rifle's right by ``BARREL_PALM_ROLL_DEG``."""
+    from predyn.envs.human.rifle import BARREL_PALM_ROLL_DEG
+
+    human = HumanModel()
+    model = _model(human, 3)
+    data = _forward(model, human.standing_qpos())
+    rifle = data.body("rifle").xmat.reshape(3, 3)
+    palm_out = -_normal(model, data, "left_palm_area")
+    assert _angle_deg(palm_out, rifle[:, 2]) == pytest.approx(BARREL_PALM_ROLL_DEG, abs=1.0)
+    assert np.dot(palm_out, rifle[:, 1]) < 0.0  # toward the rifle's right (-y)
+    assert abs(np.dot(palm_out, rifle[:, 0])) < 0.02  # square to the bore
+    # The barrel's axis runs through the grasp, on the palm's side of the hand: above it.
+    hand_to_barrel = _site(model, data, "rifle_handguard") - data.body("left_hand").xpos
+    assert np.dot(hand_to_barrel, rifle[:, 2]) > 0.01

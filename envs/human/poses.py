@@ -43,7 +43,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
-from predyn.envs.human.contact_areas import GROUND_SITES, ROUNDED_CONTACT_CONE_DEG
+from predyn.envs.human.contact_areas import (
+    GROUND_SITES,
+    RIFLE_BODY,
+    ROUNDED_CONTACT_CONE_DEG,
+)
 from predyn.envs.human.joints import JOINT_INDEX
 from predyn.envs.human.model import HumanModel
 from predyn.envs.tasks.prone import PRONE_TARGET_M
@@ -327,6 +331,45 @@ class SiteAxis(Task):
             return _angle_deg(axis, np.asarray(self.direction, dtype=float))
         r = float(np.linalg.norm(self.residual(model, data)[0]))
         return float(np.degrees(np.arcsin(min(r, 1.0))))
+
+
+@dataclass(frozen=True)
+class AxesAligned(Task):
+    """Axes of one frame along axes of another: ``R_a a_i = R_b b_i`` for each pair ``i``.
+
+    A frame is a site's (``site_a``, ``site_b``) or, with ``body_a`` or ``body_b`` set
+    instead, a body's; ``axes`` pairs an axis of the first frame with one of the second, both
+    in their own frames. Two independent pairs fix the relative orientation: e.g. a hand's
+    grasp frame at the orientation a rifle hold prescribes.
+    """
+
+    site_a: str = ""
+    site_b: str = ""
+    axes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
+    body_a: str = ""
+    body_b: str = ""
+
+    def residual(self, model: mujoco.MjModel,
+                 data: mujoco.MjData) -> tuple[FloatArray, FloatArray]:
+        """``R_a a_i - R_b b_i`` stacked over the pairs, ``(3 n,)``."""
+        if not self.axes:
+            raise InvalidTask(f"{self.name}: give at least one pair of axes")
+        rs, js = [], []
+        for a, b in self.axes:
+            wa, ja = _world_axis(model, data, self.site_a, self.body_a, a)
+            wb, jb = _world_axis(model, data, self.site_b, self.body_b, b)
+            rs.append(wa - wb)
+            js.append(ja - jb)
+        return np.concatenate(rs), np.vstack(js)
+
+    def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
+        """Largest angle between paired axes, deg."""
+        worst = 0.0
+        for a, b in self.axes:
+            wa, _ = _world_axis(model, data, self.site_a, self.body_a, a)
+            wb, _ = _world_axis(model, data, self.site_b, self.body_b, b)
+            worst = max(worst, _angle_deg(wa, wb))
+        return worst
 
 
 @dataclass(frozen=True)
@@ -1062,6 +1105,10 @@ PRONE_AIM_DEG: dict[str, float] = {
 }
 """Initial guess and rest posture of lying prone and aiming, deg."""
 
+HANDOVER_REFINEMENTS = 10
+"""Proximal rounds of :func:`supported_pose`: with six areas pinned and both hands on the
+rifle the toleranced goals need more than the default three."""
+
 GroundPoints = dict[str, tuple[float, float]]
 """Ground ``(x, y)`` (m) by contact-area site name, e.g. ``{"left_knee_area": (0.5, 0.1)}``."""
 
@@ -1370,8 +1417,8 @@ def prone_aim_tasks(human: HumanModel, target: tuple[float, float, float],
     Exact: both knees, both hips (the front of the pelvis) and both elbows down, the areas of
     ``keep`` at their ``(x, y)``, the toleranced goals of :func:`aiming_tasks`, nothing below
     the ground. Soft: the body line ``heading_deg`` from the bearing of the target (taken from
-    the knees), the centre of mass over the middle of the supports, the soft goals of
-    :func:`aiming_tasks`.
+    the knees), the face along the rifle, the centre of mass over the middle of the supports,
+    the soft goals of :func:`aiming_tasks`.
     """
     heading = _bearing_from_deg(_knees_midpoint(keep), target) + heading_deg
     areas = ("left_knee_area", "right_knee_area", "left_hip_area", "right_hip_area",
@@ -1380,6 +1427,8 @@ def prone_aim_tasks(human: HumanModel, target: tuple[float, float, float],
         _areas_on_ground(areas, keep)
         + aiming_tasks(target)
         + [_pelvis_heading(heading, (0.0, 0.0, 1.0), BODY_LINE_WEIGHT),
+           AxesAligned("look_along_the_rifle", 1.0, None, body_a="head",
+                       body_b=RIFLE_BODY, axes=(((1.0, 0.0, 0.0), (1.0, 0.0, 0.0)),)),
            CenterOfMassOver("balance", BALANCE_WEIGHT, None, areas),
            _clearance(human)]
     )
@@ -1418,6 +1467,54 @@ def prone_aim_pose(human: HumanModel, target: tuple[float, float, float] = PRONE
     return Pose("prone_aim", result.qpos, tuple(tasks), result,
                 {"body_angle_deg": body_angle,
                  "head_tilt_deg": _head_tilt_deg(human, result.qpos)})
+
+
+def rifle_hold_tasks(human: HumanModel, attachment: int) -> list[Task]:
+    """The hand of attachment ``attachment`` (seed table 6.8) holding the rifle so, exactly.
+
+    For a hand the model's own attachment leaves free: its grasp site at the rifle point the
+    hold names, and the grasp frame at the hold's orientation (:meth:`Rifle.hold_frame`).
+    Met together with the model's attachment, the rifle is held by both hands and a switch
+    between the two leaves it where it is (continuity of rifle motion, seed sec. 6.9).
+    """
+    side, point, rot, _ = replace(human.rifle, attachment=attachment).hold_frame()
+    grasp = f"{side}_grasp"
+    axes = tuple((_vec3(rot[:, j]), _vec3(np.eye(3)[j])) for j in (0, 2))
+    return [
+        PointCoincidence(f"{side}_hand_at_{point}", 1.0, POSITION_TOLERANCE_M, grasp,
+                         f"rifle_{point}"),
+        AxesAligned(f"{side}_hand_holds_{point}", 1.0, ANGLE_TOLERANCE_DEG, site_a=grasp,
+                    body_b=RIFLE_BODY, axes=axes),
+    ]
+
+
+def supported_pose(human: HumanModel, attachment: int, qpos0: ArrayLike, areas: Sequence[str],
+                   keep: GroundPoints | None = None,
+                   target: tuple[float, float, float] = PRONE_TARGET_M,
+                   near: GroundPoints | None = None, extra: Sequence[Task] = (),
+                   taking: int | None = None) -> Pose:
+    """The posture nearest ``qpos0`` with the contact areas ``areas`` down.
+
+    The rifle held by ``attachment`` (seed table 6.8); the areas (site names) on the ground,
+    those of ``keep`` at their ``(x, y)``, nothing below the ground, the rifle clear of the
+    head and trunk, the ``extra`` goals (e.g. collision clearances, built on the model of
+    ``attachment``); soft: those of ``near`` close to their ``(x, y)``, looking toward the
+    target. With ``taking``, the hand of that attachment holds the rifle too, as its type
+    prescribes (:func:`rifle_hold_tasks`): both hands on the rifle where its hold passes from
+    one to the other (aim while prone, sec. 6.9).
+    """
+    h = _with_attachment(human, attachment)
+    q0 = np.asarray(qpos0, dtype=float)
+    heading = _bearing_from_deg(q0[:2], target)
+    close = [PointTarget(f"{a}_near", PRONE_GUIDE_WEIGHT, None, a, (*xy, 0.0), (0, 1))
+             for a, xy in (near or {}).items() if a not in (keep or {})]
+    holds = [] if taking is None else rifle_hold_tasks(h, taking)
+    tasks = (_areas_on_ground(areas, keep or {}) + holds + close
+             + [_rifle_clear_of_body(h), *_look_forward(heading), _clearance(h), *extra])
+    result = solve_ik(h.mj_model, tasks, q0, rest_qpos=q0, refinements=HANDOVER_REFINEMENTS)
+    name = "supported" if taking is None else f"rifle_handover_{attachment}_to_{taking}"
+    return Pose(name, result.qpos, tuple(tasks), result,
+                {"head_tilt_deg": _head_tilt_deg(h, result.qpos)})
 
 
 def prone_postures(human: HumanModel,

@@ -65,6 +65,11 @@ RIFLES: dict[str, RifleSpec] = {
 
 GRIP_OFFSET = np.array([-0.025, 0.0, -0.055])
 """Centre of the pistol grip (where the fist closes) in the rifle frame, m."""
+BARREL_PALM_ROLL_DEG = 45.0
+"""Attachment type 3: the left palm's roll from straight up toward the rifle's right, deg. The
+seed shows this hold only in a photograph; lying prone with the left elbow down, a palm
+straight up puts the wrist at the ends of its ranges, and the prone aiming posture settles
+near 55 deg while the aiming rows of table 5.4 want the palm at most 60 deg from up."""
 STOCK_WRIST_FRACTION = 0.35
 """The narrow part of the stock, as a share of the stock length behind the trigger."""
 
@@ -135,15 +140,20 @@ class Rifle:
         The held point of the rifle sits at the hand's grasp site; the rotation maps rifle-frame
         vectors into the hand frame (hand frame at q = 0: z up the forearm, x toward the thumb,
         palm facing the midline). Type 1: bore along the fingers' direction (-z), sights toward
-        the thumb (+x). Type 2: bore toward the thumb, sights away from the palm. Type 3: bore
-        toward the thumb, sights toward the wrist.
+        the thumb (+x). Type 2: bore toward the thumb, sights away from the palm. Type 3: the
+        left hand under the barrel (table 6.9, "left hand under the barrel"), bore along the
+        fingers (-z), the palm up and rolled :data:`BARREL_PALM_ROLL_DEG` toward the rifle's
+        right: the hand grips the handguard from below and to the left, its forearm running
+        back under the rifle, as when it supports the aimed rifle lying prone.
         """
         if self.attachment == 1:
             x_r, z_r, side, point = (0, 0, -1), (1, 0, 0), "right", "pistol_grip"
         elif self.attachment == 2:
             x_r, z_r, side, point = (1, 0, 0), (0, -1, 0), "right", "stock_wrist"
         else:
-            x_r, z_r, side, point = (1, 0, 0), (0, 0, 1), "left", "handguard"
+            roll = np.radians(BARREL_PALM_ROLL_DEG)  # the left palm faces -y of the hand
+            x_r, z_r, side = (0, 0, -1), (np.sin(roll), -np.cos(roll), 0), "left"
+            point = "handguard"
         x, z = np.asarray(x_r, float), np.asarray(z_r, float)
         rot = np.column_stack([x, np.cross(z, x), z])  # (3, 3) hand <- rifle
         return side, point, rot, self.points()[point]
