@@ -30,6 +30,9 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from predyn.envs.human.poses import BodyPoint as IKBodyPoint
+from predyn.envs.human.poses import Task, point_jacobian
+
 BodyPoint = tuple[str, tuple[float, float, float]]
 """A point fixed to a body: ``(body name, position in the body frame, m)``."""
 
@@ -263,3 +266,64 @@ class CollisionPairs:
                 clearance(center, sphere.radius, other, [world[p] for p in body_points(other)])
             )
         return ca.vertcat(*rows) if rows else ca.SX.zeros(0, 1)
+
+
+@dataclass(frozen=True)
+class ClearanceTask(Task):
+    """Inverse kinematics goal: the pairs of some collision groups apart (one-sided).
+
+    The same clearances as the solver's rows, ``(d / (r1 + r2))^2 - 1`` per sphere-primitive
+    pair; the residual of a pair is how far its clearance falls below ``margin`` (zero once
+    above), its Jacobian the clearance's gradient in the points' world positions (CasADi)
+    times their MuJoCo Jacobians. Build it with :meth:`build`.
+    """
+
+    margin: float = 0.0
+    pairs: CollisionPairs | None = None
+    points: tuple[BodyPoint, ...] = ()
+    function: Any = None
+    """``P (3, n points) -> (clearances, d clearances / d vec(P))``."""
+
+    @classmethod
+    def build(
+        cls,
+        name: str,
+        weight: float,
+        model: mujoco.MjModel,
+        groups: Sequence[tuple[str, str]],
+        margin: float = 0.0,
+        tolerance: float | None = None,
+    ) -> ClearanceTask:
+        """The task for ``groups`` on ``model`` (each sphere against each other primitive)."""
+        pairs = CollisionPairs.build(model, groups)
+        points = pairs.body_points()
+        sym = ca.SX.sym("p", 3, len(points))
+        clear = pairs.clearances({p: sym[:, i] for i, p in enumerate(points)})
+        function = ca.Function("clearance", [sym], [clear, ca.jacobian(clear, ca.vec(sym))])
+        return cls(name, weight, tolerance, margin, pairs, points, function)
+
+    def _values(
+        self, model: mujoco.MjModel, data: mujoco.MjData
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Clearances ``(m,)`` and their Jacobian with respect to ``qvel``, ``(m, nv)``."""
+        world = np.zeros((3, len(self.points)))
+        jac_points = np.zeros((3 * len(self.points), model.nv))
+        for i, (body, local) in enumerate(self.points):
+            pos, jac = point_jacobian(model, data, IKBodyPoint(body, local))
+            world[:, i] = pos
+            jac_points[3 * i : 3 * i + 3] = jac
+        clear, d_clear = self.function(world)
+        return np.asarray(clear).ravel(), np.asarray(d_clear) @ jac_points
+
+    def residual(
+        self, model: mujoco.MjModel, data: mujoco.MjData
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``min(clearance - margin, 0)`` per pair, and its Jacobian (zero where apart)."""
+        clear, jac = self._values(model, data)
+        short = clear < self.margin
+        return np.where(short, clear - self.margin, 0.0), np.where(short[:, None], jac, 0.0)
+
+    def error(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
+        """Largest shortfall of a scaled clearance below ``margin`` (0 when all are apart)."""
+        clear, _ = self._values(model, data)
+        return float(max(0.0, float(np.max(self.margin - clear, initial=0.0))))

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from predyn.envs.human.model import HumanModel
 from predyn.optim.collision import (
     Capsule,
+    ClearanceTask,
     CollisionPairs,
     InvalidCollisionGroup,
     Plate,
@@ -179,3 +180,48 @@ def test_body_points_place_each_primitive():
         ("rifle", (0.1, 0.0, 0.0)),
         ("rifle", (0.0, 0.05, 0.0)),
     ]
+
+
+def test_ik_clearance_task_is_the_solvers_clearance_with_its_gradient(model):
+    """The inverse-kinematics task returns the clearances the solver's rows compute, cut at its
+    margin, and its Jacobian matches central differences of them on the MuJoCo model."""
+    groups = [("rifle_fore", "head"), ("rifle_fore", "torso"), ("left_leg", "right_leg")]
+    task = ClearanceTask.build("clear", 1.0, model, groups, margin=10.0)
+    pairs = CollisionPairs.build(model, groups)
+    rng = np.random.default_rng(7)
+    data = mujoco.MjData(model)
+    q = HumanModel().standing_qpos()
+    q[7:] = rng.uniform(-0.4, 0.4, model.nq - 7)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)  # the Jacobians need it, as in the IK
+    world = {
+        (b, p): ca.DM(data.body(b).xpos + data.body(b).xmat.reshape(3, 3) @ np.array(p))
+        for b, p in pairs.body_points()
+    }
+    expected = np.asarray(pairs.clearances(world)).ravel()
+    residual, jac = task.residual(model, data)
+    assert (expected < 10.0).any() and (expected > 10.0).any()  # some pairs short, some not
+    np.testing.assert_allclose(residual, np.minimum(expected - 10.0, 0.0), atol=1e-9)
+    assert task.error(model, data) == pytest.approx(float(np.max(10.0 - expected)))
+    eps = 1e-6
+    for i in rng.choice(model.nv, 8, replace=False):
+        dv = np.zeros(model.nv)
+        dv[i] = eps
+        values = []
+        for sign in (1, -1):
+            qs = q.copy()
+            mujoco.mj_integratePos(model, qs, sign * dv, 1.0)
+            data.qpos[:] = qs
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_comPos(model, data)
+            values.append(task.residual(model, data)[0])
+        numeric = (values[0] - values[1]) / (2 * eps)
+        np.testing.assert_allclose(jac[:, i], numeric, atol=1e-5 * (1 + np.abs(numeric).max()))
+    # Apart beyond the margin: nothing to do.
+    relaxed = ClearanceTask.build("clear", 1.0, model, groups, margin=-1e9)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    r, j = relaxed.residual(model, data)
+    assert not r.any() and not j.any() and relaxed.error(model, data) == 0.0
