@@ -18,9 +18,12 @@ from predyn.envs.human.poses import (
     prone_aim_pose,
     prone_support_pose,
     standing_aim,
+    supported_pose,
 )
 from predyn.envs.tasks import TaskSpec, get_task
 from predyn.envs.tasks.prone import STAND_PRONE_AIM
+from predyn.optim.collision import ClearanceTask
+from predyn.optim.dynamics import qpos_from_coordinates
 from predyn.optim.export import ContactFigures, contact_figures, join_figures
 from predyn.optim.problem import PredictiveProblem, SolverConfig
 from predyn.optim.report import build_report, chain_report, write_chain_outputs, write_outputs
@@ -78,6 +81,10 @@ def initial_final_pose(
 CHAINS: dict[str, tuple[TaskSpec, ...]] = {"prone": STAND_PRONE_AIM}
 """Tasks solved as a sequence of problems, each starting at rest where the last one ends."""
 
+
+HANDOVER_CLEARANCE = 0.3
+"""Scaled clearance ``(d / (r1 + r2))^2 - 1`` the hand-over postures keep between the task's
+collision pairs: a margin of about 14 % of the radii."""
 
 CHAIN_OBJECTIVE_CHANGE = 1e-3
 """A part of a chained task may stop "acceptable" (constraints met to ``constraint_tol``,
@@ -234,7 +241,15 @@ def predict_chain(
             other, other_solution = guesses[i]
             x0 = problem.pack(*other.unpack(other_solution.x))
         else:
-            x0 = problem.initial_guess(chain_guess(human, task, target_v, start_qpos))
+            final_qpos = chain_guess(human, task, target_v, start_qpos)
+            waypoints: dict[int, NDArray[np.float64]] = {}
+            if problem.handovers() and start_qpos is not None:
+                waypoints = projected_guess(human, problem, final_qpos, start_qpos)
+                progress(
+                    "  guess: every node on its contacts, both hands on the rifle at the "
+                    f"hand-overs (nodes {[k for k, _, _ in problem.handovers()]})"
+                )
+            x0 = problem.initial_guess(final_qpos, waypoints)
         solution = solve(problem, x0)
         progress(
             f"  {solution.status} after {solution.iterations} iterations, "
@@ -292,15 +307,127 @@ def chain_guess(
     has them.
     """
     target_t = (float(target[0]), float(target[1]), float(target[2]))
-    keep = None
-    if start_qpos is not None:
-        first, last = set(task.areas_at(0.0)), set(task.areas_at(1.0))
-        keep = area_positions(human, start_qpos, sorted(first & last))
+    keep = None if start_qpos is None else kept_areas(human, task, start_qpos)
     if task.name == "going_prone_1":
         return kneeling_on_both_knees_pose(human, target_t, keep=keep).qpos
     if task.name == "going_prone_2":
         return prone_support_pose(human, target_t, keep=keep).qpos
     return prone_aim_pose(human, target_t, keep=keep).qpos
+
+
+def kept_areas(
+    human: HumanModel, task: TaskSpec, start_qpos: NDArray[np.float64]
+) -> dict[str, tuple[float, float]]:
+    """Ground ``(x, y)`` at ``start_qpos`` of the areas down from the task's start to its end."""
+    always = set.intersection(*(set(phase.areas) for phase in task.phases))
+    return area_positions(human, start_qpos, sorted(always))
+
+
+def handover_waypoints(
+    human: HumanModel,
+    problem: PredictiveProblem,
+    final_qpos: NDArray[np.float64],
+    start_qpos: NDArray[np.float64] | None,
+) -> dict[int, NDArray[np.float64]]:
+    """Postures with both hands on the rifle at each node where its attachment changes.
+
+    From the last hand-over back to the first, each is the posture nearest the next one (the
+    final posture for the last) that holds the rifle by both the old and the new attachment,
+    with that node's contact areas down: those the task keeps throughout where ``start_qpos``
+    has them, the others that stay down to the end near where the next posture has them, and
+    the task's collision pairs apart (:func:`~predyn.envs.human.poses.supported_pose`).
+    Through them, an initial guess nearly meets the rifle continuity rows (seed sec. 6.9).
+    Empty for a task whose attachment does not change.
+    """
+    handovers = problem.handovers()
+    if not handovers:
+        return {}
+    task = problem.task
+    keep = {} if start_qpos is None else kept_areas(human, task, start_qpos)
+    waypoints: dict[int, NDArray[np.float64]] = {}
+    after = final_qpos
+    for k, old, new in reversed(handovers):
+        down = task.areas_at(float(problem.grid.times[k] / problem.grid.duration))
+        # Areas down from here to the end stay near where the posture after puts them.
+        near = area_positions(human, after, sorted(set(down) & set(task.areas_at(1.0))))
+        pose = supported_pose(
+            human,
+            old,
+            after,
+            [f"{a}_area" for a in down],
+            keep,
+            _target(problem),
+            near,
+            [_clearance_task(problem, old)],
+            taking=new,
+        )
+        waypoints[k] = after = pose.qpos
+    return waypoints
+
+
+def projected_guess(
+    human: HumanModel,
+    problem: PredictiveProblem,
+    final_qpos: NDArray[np.float64],
+    start_qpos: NDArray[np.float64],
+) -> dict[int, NDArray[np.float64]]:
+    """A posture for every interior node: the guess through the hand-overs, put on its contacts.
+
+    The guess through :func:`handover_waypoints` gives each node a posture, which is then
+    moved as little as it must to have that node's contact areas down, the task's collision
+    pairs apart and, at a hand-over, both hands on the rifle. An area that stays down stays
+    put: where ``start_qpos`` has it if it is down from the start, where ``final_qpos`` has it
+    if it stays down to the end, else where it landed. What is left for the solver is mostly
+    the dynamics; the contact, slip, collision and continuity rows nearly hold.
+    """
+    waypoints = handover_waypoints(human, problem, final_qpos, start_qpos)
+    control, _ = problem.unpack(problem.initial_guess(final_qpos, waypoints))
+    nodes = problem.grid.b0 @ control
+    task, n = problem.task, problem.grid.n_nodes
+    down = [set(task.areas_at(float(t / problem.grid.duration))) for t in problem.grid.times]
+    handover_at = {k: (old, new) for k, old, new in problem.handovers()}
+    postures = {0: start_qpos}
+    for k in range(1, n - 1):
+        pins: dict[str, tuple[float, float]] = {}
+        for a in sorted(down[k]):
+            landed = k
+            while landed > 0 and a in down[landed - 1]:
+                landed -= 1
+            if all(a in down[j] for j in range(k, n)) and landed > 0:
+                pins |= area_positions(human, final_qpos, [a])
+            elif landed < k:
+                pins |= area_positions(human, postures[landed], [a])
+        attachment, taking = handover_at.get(k, (problem.node_attachment[k], None))
+        guess = waypoints.get(k, qpos_from_coordinates(nodes[k], problem.base))
+        pose = supported_pose(
+            human,
+            attachment,
+            guess,
+            [f"{a}_area" for a in sorted(down[k])],
+            pins,
+            _target(problem),
+            extra=[_clearance_task(problem, attachment)],
+            taking=taking,
+        )
+        postures[k] = pose.qpos
+    del postures[0]
+    return postures
+
+
+def _target(problem: PredictiveProblem) -> tuple[float, float, float]:
+    return (float(problem.target[0]), float(problem.target[1]), float(problem.target[2]))
+
+
+def _clearance_task(problem: PredictiveProblem, attachment: int) -> ClearanceTask:
+    """The task's collision pairs apart by :data:`HANDOVER_CLEARANCE`, on one attachment's model."""
+    return ClearanceTask.build(
+        "collision_clearance",
+        1.0,
+        problem.humans[attachment].mj_model,
+        problem.task.collisions,
+        HANDOVER_CLEARANCE,
+        0.05,
+    )
 
 
 def area_positions(

@@ -25,12 +25,14 @@ point of aim) or an angle between the left foot and the target line fixed by the
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import lsq_linear
 
 from predyn.envs.contact import ContactArea
 from predyn.envs.human.contact_areas import (
@@ -472,9 +474,14 @@ class PredictiveProblem:
           slide.
 
         "Stays put" allows ``CONTACT_SLIP_TOLERANCE`` (1 mm, 1 mrad) of sliding; heights and
-        normals are exact.
+        normals are exact, but for a second rounded area down on the same body (the two hips
+        on the pelvis), whose height may be off by the same tolerance: two exact heights on
+        one body leave its roll fixed by two rows at every node, and with the static end the
+        equality Jacobian nearly loses rank (its smallest singular value 1e-6 in aim while
+        prone, 3e-4 with one hip).
         """
         out = []
+        exact_height: set[tuple[int, str]] = set()  # (node, body) with an exact height row
         cos_cone = float(np.cos(np.deg2rad(ROUNDED_CONTACT_CONE_DEG)))
         index = {name: a for a, name in enumerate(self.area_names)}
         for a, area in enumerate(self.body_areas):
@@ -508,12 +515,15 @@ class PredictiveProblem:
                             g = pk[2]
                         else:
                             g, slip = ca.vertcat(pk[2], pk[:2] - p0[:2]), 2
+                        if (k, area.body) in exact_height:
+                            slip += 1  # its height too may be off by the tolerance
+                        exact_height.add((k, area.body))
                         out.append(
                             Constraint(
                                 f"{area.name} normal near vertical, node {k}",
                                 rk[2, 2],
                                 np.array([cos_cone]),
-                                np.array([1.0]),
+                                np.array([np.inf]),
                             )
                         )
                     n = g.shape[0]
@@ -524,11 +534,17 @@ class PredictiveProblem:
         return out
 
     def _ground_constraints(self) -> list[Constraint]:
-        heights = [
-            self.poses[k][name][0][2]
-            for k in range(int(self._start_fixed), self.grid.n_nodes)
-            for name in GROUND_SITES
-        ]
+        """Sites at or above the ground, but for a site whose own contact area is down.
+
+        There its height is fixed at zero already, and the two rows would be one row twice:
+        with many such pairs the multipliers are not unique and IPOPT's duals grow without
+        bound. (Likewise the rows bounding a cosine have no upper bound of 1: at 1 their
+        gradient vanishes.)
+        """
+        heights = []
+        for k in range(int(self._start_fixed), self.grid.n_nodes):
+            down = {self.area_names[a] for a in np.flatnonzero(self.active[k])}
+            heights += [self.poses[k][name][0][2] for name in GROUND_SITES if name not in down]
         g = ca.vertcat(*heights)
         return [
             Constraint(
@@ -591,7 +607,7 @@ class PredictiveProblem:
                 np.zeros(2),
             ),
             Constraint(
-                "rifle points at the target", ca.dot(d, u), np.array([0.9]), np.array([1.0])
+                "rifle points at the target", ca.dot(d, u), np.array([0.9]), np.array([np.inf])
             ),
             Constraint(
                 "eye on the sight line",
@@ -619,9 +635,12 @@ class PredictiveProblem:
             ),
             *self._left_hand_rows(pose, d, ""),
             Constraint(
-                "look along the rifle", ca.dot(head_rot[:, 0], d), np.array([0.8]), np.array([1.0])
+                "look along the rifle",
+                ca.dot(head_rot[:, 0], d),
+                np.array([0.8]),
+                np.array([np.inf]),
             ),
-            Constraint("head upright", head_rot[2, 2], np.array([0.7]), np.array([1.0])),
+            Constraint("head upright", head_rot[2, 2], np.array([0.7]), np.array([np.inf])),
         ]
 
     def _left_hand_constraints(self, k: int) -> list[Constraint]:
@@ -649,7 +668,7 @@ class PredictiveProblem:
             f"look forward, node {k}",
             ca.vertcat(head_rot[2, 2], head_rot[2, 0]),
             np.array([0.7, -LOOK_FORWARD_MAX_SIN]),
-            np.array([1.0, LOOK_FORWARD_MAX_SIN]),
+            np.array([np.inf, LOOK_FORWARD_MAX_SIN]),
         )
 
     def _clearance(self, where: str, points: Any, world_points: Any) -> Constraint:
@@ -695,7 +714,7 @@ class PredictiveProblem:
                     f"rifle continuity, attachment {old} to {new}, node {k}",
                     ca.vertcat(p_old - p_new, skew, cos),
                     np.zeros(7),
-                    np.array([0.0] * 6 + [1.0]),
+                    np.array([0.0] * 6 + [np.inf]),
                 )
             )
         return out
@@ -709,19 +728,23 @@ class PredictiveProblem:
     def _left_hand_rows(
         self, pose: dict[str, tuple[Any, Any]], bore: Any, suffix: str
     ) -> list[Constraint]:
-        """Left palm almost up and the left hand across the rifle (tables 5.4, 5.5)."""
+        """Left palm almost up; the left hand across the rifle unless the task says not."""
         _, hand_rot = pose["left_grasp"]
         _, palm_rot = pose["left_palm_area"]
         palm_out = -palm_rot[:, 2]  # e3 points into the hand; the palm faces -e3
-        return [
-            Constraint(f"left palm up{suffix}", palm_out[2], np.array([0.5]), np.array([1.0])),
-            Constraint(
-                f"left hand across the rifle{suffix}",
-                ca.dot(hand_rot[:, 2], bore),
-                np.array([-0.35]),
-                np.array([0.35]),
-            ),
+        rows = [
+            Constraint(f"left palm up{suffix}", palm_out[2], np.array([0.5]), np.array([np.inf]))
         ]
+        if self.task.left_hand_across:
+            rows.append(
+                Constraint(
+                    f"left hand across the rifle{suffix}",
+                    ca.dot(hand_rot[:, 2], bore),
+                    np.array([-0.35]),
+                    np.array([0.35]),
+                )
+            )
+        return rows
 
     def _ground_line(self, rear: Any) -> Any:
         u = self.p[:2] - rear[:2]
@@ -792,13 +815,28 @@ class PredictiveProblem:
         wrench = x[nc * nv : nc * nv + n_wrench].reshape(self.grid.n_nodes, -1).T
         return control, wrench
 
-    def initial_guess(self, final_qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+    def handovers(self) -> list[tuple[int, int, int]]:
+        """Nodes where the rifle attachment changes: ``(node, old type, new type)``."""
+        att = self.node_attachment
+        return [(k, att[k - 1], att[k]) for k in range(1, len(att)) if att[k] != att[k - 1]]
+
+    def initial_guess(
+        self,
+        final_qpos: NDArray[np.float64],
+        waypoints: Mapping[int, NDArray[np.float64]] | None = None,
+    ) -> NDArray[np.float64]:
         """Smooth interpolation from the start posture to ``final_qpos``, weight on the feet.
 
         A standing start is first turned and moved on the ground so that its first
         ground-fixed area (the task's foot) lies where ``final_qpos`` puts it; then the whole
         guess is moved so that it starts where the avatar stands.
+
+        ``waypoints`` (``qpos`` by node, e.g. both hands on the rifle at each hand-over)
+        makes the guess pass through those postures at those nodes, easing in and out of
+        each; from a given start only.
         """
+        if waypoints:
+            return self._guess_through(final_qpos, waypoints)
         final = coordinates_from_qpos(final_qpos, self.base)
         if self.task.start == "standing":
             start = coordinates_from_qpos(self._aligned_start(final_qpos), self.base)
@@ -832,12 +870,51 @@ class PredictiveProblem:
         values = start[None, :] + blend * (final - start)[None, :]
         control = self.grid.fit(values)
         control[:3], control[-3:] = start, final  # exactly static at both ends
+        return self.pack(control, self._wrench_guess())
+
+    def _wrench_guess(self) -> NDArray[np.float64]:
+        """Scaled wrenches of a guess: body weight shared evenly by the areas down."""
         wrench = np.zeros((6 * len(self.area_names), self.grid.n_nodes))
         for k in range(self.grid.n_nodes):
             n_on = max(1, int(self.active[k].sum()))
             for a in np.flatnonzero(self.active[k]):
                 wrench[6 * a + 2, k] = 1.0 / n_on
-        return self.pack(control, wrench)
+        return wrench
+
+    def _guess_through(
+        self, final_qpos: NDArray[np.float64], waypoints: Mapping[int, NDArray[np.float64]]
+    ) -> NDArray[np.float64]:
+        """The guess through ``waypoints``: eased segments from knot to knot, static ends."""
+        if self.task.start != "given" or self.start_qpos is None:
+            raise ValueError("a guess through waypoints needs a given start posture")
+        last = self.grid.n_nodes - 1
+        if any(not 0 < k < last for k in waypoints):
+            raise ValueError(f"waypoint nodes must lie strictly between 0 and {last}")
+        knots = [(0, self.start_qpos), *sorted(waypoints.items()), (last, final_qpos)]
+        coords = [coordinates_from_qpos(np.asarray(q, dtype=float), self.base) for _, q in knots]
+        for i in range(1, len(coords)):  # heading unwrapped knot to knot
+            turn = coords[i][3] - coords[i - 1][3]
+            coords[i][3] = coords[i - 1][3] + np.arctan2(np.sin(turn), np.cos(turn))
+        values = np.zeros((self.grid.n_nodes, self.nv))
+        for (k0, _), (k1, _), a, b in zip(knots, knots[1:], coords, coords[1:], strict=False):
+            share = _smoothstep((np.arange(k0, k1 + 1) - k0) / (k1 - k0))
+            values[k0 : k1 + 1] = a[None, :] + share[:, None] * (b - a)[None, :]
+        # Exactly static at both ends (three equal control points each); the others fit the
+        # node postures in the least-squares sense within the joint ranges (the control points
+        # are bounded: an unbounded fit overshoots near postures at their limits, and IPOPT
+        # would start from the guess pushed back into its bounds).
+        nc = self.grid.n_control
+        lo = self.lbx[: nc * self.nv].reshape(self.nv, nc)[:, 0]
+        hi = self.ubx[: nc * self.nv].reshape(self.nv, nc)[:, 0]
+        basis = self.grid.b0
+        control = np.zeros((nc, self.nv))
+        control[:3] = np.clip(coords[0], lo, hi)
+        control[-3:] = np.clip(coords[-1], lo, hi)
+        rest = values - basis[:, :3] @ control[:3] - basis[:, -3:] @ control[-3:]
+        for i in range(self.nv):
+            fit = lsq_linear(basis[:, 3:-3], rest[:, i], bounds=(lo[i], hi[i]))
+            control[3:-3, i] = fit.x
+        return self.pack(control, self._wrench_guess())
 
     def _aligned_start(self, final_qpos: NDArray[np.float64]) -> NDArray[np.float64]:
         import mujoco

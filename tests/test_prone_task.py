@@ -144,6 +144,67 @@ def test_rifle_continuity_block_holds_only_when_both_holds_put_the_rifle_in_one_
     assert outcomes, "no start reached a posture where the equality rows vanish"
 
 
+def test_guess_through_hand_over_postures_keeps_the_rifle_where_it_is(human: HumanModel) -> None:
+    """The aim-prone guess passes through postures with both hands on the rifle at the two
+    hand-overs: its rifle continuity rows nearly hold there, where the straight guess from the
+    start to the final posture breaks them by tens of centimetres."""
+    from predyn.envs.human.poses import prone_postures
+    from predyn.optim.dynamics import qpos_from_coordinates
+    from predyn.optim.predict import chain_guess, handover_waypoints
+    from predyn.optim.solve import constraint_violation
+
+    start = prone_postures(human)["prone_support"].qpos
+    target = np.array(AIM_PRONE.default_target)
+    problem = PredictiveProblem(human, AIM_PRONE, target, SolverConfig(), start_qpos=start)
+    assert [(o, n) for _, o, n in problem.handovers()] == [(2, 3), (3, 1)]
+    final = chain_guess(human, AIM_PRONE, target, start)
+    waypoints = handover_waypoints(human, problem, final, start)
+    assert sorted(waypoints) == [k for k, _, _ in problem.handovers()]
+    through = problem.initial_guess(final, waypoints)
+    control, _ = problem.unpack(through)
+    nodes = problem.grid.b0 @ control
+    for k, qpos in waypoints.items():
+        got = qpos_from_coordinates(nodes[k], problem.base)
+        # The guess fits the nodes in the least-squares sense within the joint ranges.
+        np.testing.assert_allclose(got[7:], qpos[7:], atol=0.05)  # hinges, rad
+    np.testing.assert_allclose(qpos_from_coordinates(nodes[0], problem.base), start, atol=1e-6)
+
+    def jump(x: np.ndarray) -> float:
+        v = constraint_violation(problem, x)
+        return max(val for label, val in v.items() if label.startswith("rifle continuity"))
+
+    straight = jump(problem.initial_guess(final))
+    assert straight > 0.2
+    assert jump(through) < 0.1 * straight
+
+
+def test_projected_guess_puts_every_node_on_its_contacts(human: HumanModel) -> None:
+    """Every interior node of the projected aim-prone guess has its areas down where they
+    stay, the rifle clear of head and torso and, at the hand-overs, both hands on the rifle:
+    the kinematic rows the straight guess breaks by decimetres nearly hold."""
+    from predyn.envs.human.poses import prone_postures
+    from predyn.optim.predict import chain_guess, projected_guess
+    from predyn.optim.solve import constraint_violation
+
+    start = prone_postures(human)["prone_support"].qpos
+    target = np.array(AIM_PRONE.default_target)
+    problem = PredictiveProblem(human, AIM_PRONE, target, SolverConfig(), start_qpos=start)
+    final = chain_guess(human, AIM_PRONE, target, start)
+    postures = projected_guess(human, problem, final, start)
+    assert sorted(postures) == list(range(1, problem.grid.n_nodes - 1))
+
+    def worst(x: np.ndarray, *kinds: str) -> float:
+        v = constraint_violation(problem, x)
+        return max(val for label, val in v.items() if any(k in label for k in kinds))
+
+    straight = problem.initial_guess(final)
+    projected = problem.initial_guess(final, postures)
+    for kinds in (("on the ground",), ("rifle continuity",)):
+        assert worst(projected, *kinds) < 0.5 * worst(straight, *kinds), kinds
+    assert worst(projected, "on the ground") < 0.2  # m (slip or height) or a normal's cosine
+    assert worst(projected, "collision avoidance") < 0.1  # scaled clearance
+
+
 def test_dense_collision_rows_are_the_clearances_midway_between_nodes(
     aim_prone: PredictiveProblem, human: HumanModel
 ) -> None:
@@ -247,3 +308,26 @@ def test_longer_stock_moves_the_eye_back_from_the_sight_in_the_prone_firing_post
         relief.append(float(np.linalg.norm(eye - rear)))
     assert relief[0] < relief[1] < relief[2], relief
     assert relief[2] - relief[0] < lengths[2] - lengths[0], relief
+
+
+def test_no_ground_row_repeats_a_contact_row(aim_prone: PredictiveProblem) -> None:
+    """A site whose contact area is down has its height fixed by the contact rows; a second,
+    ground-penetration row for it would be the same row (same gradient), which leaves the
+    multipliers non-unique. No two rows of the two blocks are parallel at a random motion."""
+    rng = np.random.default_rng(0)
+    blocks = [
+        c
+        for c in aim_prone.constraints
+        if c.label == "no ground penetration" or " on the ground, node " in c.label
+    ]
+    g = ca.vertcat(*[c.g for c in blocks])
+    jac = ca.Function("J", [aim_prone.x, aim_prone.p], [ca.jacobian(g, aim_prone.x)])
+    x = aim_prone.lbx + rng.uniform(0.3, 0.7, aim_prone.lbx.shape) * np.clip(
+        aim_prone.ubx - aim_prone.lbx, 0.0, 2.0
+    )
+    rows = np.asarray(ca.DM(jac(x, aim_prone.target)))
+    rows = rows[np.linalg.norm(rows, axis=1) > 0]
+    unit = rows / np.linalg.norm(rows, axis=1, keepdims=True)
+    cos = unit @ unit.T
+    np.fill_diagonal(cos, 0.0)
+    assert np.max(np.abs(cos)) < 1.0 - 1e-9

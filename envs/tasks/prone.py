@@ -22,16 +22,28 @@ position, velocity and acceleration are continuous where they meet.
 **Aim while prone** (:data:`AIM_PRONE`, tables 6.7, 6.9-6.11): one problem in three parts with
 the rifle attachment switching from type 2 (right hand on the stock) to type 3 (left hand on
 the barrel) to type 1 (right hand on the pistol grip); where it switches the rifle does not
-move (continuity of rifle motion, sec. 6.9). Part 1: the left hand leaves the ground while the
-hips come down, and the left elbow lands; part 2: the left hand carries the rifle while the
-right hand moves from the stock to the pistol grip; part 3: the rifle is shouldered and aimed,
-ending static. The knees stay where going prone put them, the right elbow stays down
-throughout (the "right elbow static" of table 6.9), the left one from the end of part 1.
+move (continuity of rifle motion, sec. 6.9). Part 1 (tables 6.7, 6.9): the left hand, down
+at the start with the knees and the right elbow, leaves the ground for the barrel as the left
+elbow lands ("left hand under the barrel", "left elbow touches ground"); part 2 (table 6.10):
+the left elbow static, the hips come down and the right hand moves from the stock to the
+pistol grip; part 3 (table 6.11): both elbows down ("right elbow touches ground"), the rifle is
+shouldered and aimed, ending static with the left palm under the barrel (table 6.11 asks no
+more of the left hand: :attr:`TaskSpec.left_hand_across` is off). The knees stay where going
+prone put them (table 6.3 fixes them; the prone body lies forward of them).
+
+One departure from table 6.9, whose right elbow stays static through part 1: our going prone
+ends with the right elbow 0.2 m ahead of the knees, where lying prone and aiming puts it about
+1.1 m ahead, and our contact areas do not slide; the hips can only come down ahead of the knees
+once the right elbow is up, so it lifts with the left hand (at 0.3) and lands again to aim.
+With the elbow down until the hips land, or the hips down while it is static, IPOPT stopped
+at local infeasibilities (the right elbow's or the hips' no-slip rows off by 0.1-0.3 m).
 
 Assumed where the seed does not print it: the durations (3.0 s of going prone, the two
-subtasks of figure 6.1 at about 1.5 s each; 2.4 s of aiming while prone), the hips on the
-ground from part 1 on (the prone firing position lies on the front of the pelvis), and the
-share of each part (0.35, 0.30, 0.35).
+subtasks of figure 6.1 at about 1.5 s each; 4.0 s of aiming while prone, in which the hips
+travel half a metre forward and down), the hips on the ground from part 2 on (the prone
+firing position lies on the front of the pelvis), and the share of each part (0.4, 0.3, 0.3).
+The left hand stays down for the first 0.3: the motion starts at rest, and with the hips
+landing by the second node IPOPT stopped at a local infeasibility.
 """
 
 import math
@@ -133,17 +145,13 @@ GOING_PRONE_2 = PRONE.part(
 AIM_PRONE = TaskSpec(
     name="aim_prone",
     description="Aim while prone (tables 6.7, 6.9-6.11): the rifle from hand to hand, aim.",
-    duration_s=2.4,
+    duration_s=4.0,
     phases=(
-        ContactPhase(0.0, 0.1, (*_KNEES, "left_palm", "right_elbow"), "1: left hand down", 2),
+        ContactPhase(0.0, 0.3, (*_KNEES, "left_palm", "right_elbow"), "1: left hand down", 2),
+        ContactPhase(0.3, 0.4, (*_KNEES, "left_elbow"), "1-2: left elbow down, hand up", 2),
+        ContactPhase(0.4, 0.7, (*_KNEES, *_HIPS, "left_elbow"), "2-3: hips down, grip", 3),
         ContactPhase(
-            0.1, 0.35, (*_KNEES, *_HIPS, "right_elbow"), "1-2: left hand up, hips down", 2
-        ),
-        ContactPhase(
-            0.35, 0.65, (*_KNEES, *_HIPS, "right_elbow", "left_elbow"), "2-3: left hand holds", 3
-        ),
-        ContactPhase(
-            0.65, 1.0, (*_KNEES, *_HIPS, "right_elbow", "left_elbow"), "3-4: grip and aim", 1
+            0.7, 1.0, (*_KNEES, *_HIPS, "left_elbow", "right_elbow"), "3-4: elbows down, aim", 1
         ),
     ),
     aim=True,
@@ -157,6 +165,7 @@ AIM_PRONE = TaskSpec(
     default_target=PRONE_TARGET_M,
     start="given",
     body_line=("pelvis", "thorax_upper"),
+    left_hand_across=False,  # table 6.11: "left palm under the barrel" only
     base_pitch_deg=90.0,
     n_control=13,
     n_nodes=13,

@@ -82,6 +82,9 @@ class TaskSpec:
     body_line: tuple[str, str] | None = None
     """Two bodies whose horizontal line is the body line of the natural point of aim angle
     (seed sec. 6.12, prone); ``None`` measures it along :attr:`foot_area` instead."""
+    left_hand_across: bool = True
+    """The left hand across the rifle wherever it holds the handguard (tables 5.4, 5.5); aiming
+    prone (table 6.11) asks only for the left palm under the barrel."""
     base_pitch_deg: float = 0.0
     """Pitch of the frame the solver's base angles are measured about: 90 for a body lying on
     its front (the Z-Y-X angles are singular at a pitch of 90 deg)."""
