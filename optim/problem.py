@@ -474,14 +474,14 @@ class PredictiveProblem:
           slide.
 
         "Stays put" allows ``CONTACT_SLIP_TOLERANCE`` (1 mm, 1 mrad) of sliding; heights and
-        normals are exact, but for a second rounded area down on the same body (the two hips
-        on the pelvis), whose height may be off by the same tolerance: two exact heights on
-        one body leave its roll fixed by two rows at every node, and with the static end the
-        equality Jacobian nearly loses rank (its smallest singular value 1e-6 in aim while
-        prone, 3e-4 with one hip).
+        normals are exact. A second rounded area down on the same body (the two hips on the
+        pelvis) adds only what the first leaves free: its height, within the tolerance, and
+        the heading of the line from the first area to it, which stays put. With both areas'
+        heights exact and both held in place, the body's rows repeat one another (the
+        smallest singular value of the active Jacobian at a solved aim while prone was 1e-14).
         """
         out = []
-        exact_height: set[tuple[int, str]] = set()  # (node, body) with an exact height row
+        first_on: dict[tuple[int, str], str] = {}  # (node, body) -> first rounded area down
         cos_cone = float(np.cos(np.deg2rad(ROUNDED_CONTACT_CONE_DEG)))
         index = {name: a for a, name in enumerate(self.area_names)}
         for a, area in enumerate(self.body_areas):
@@ -510,14 +510,25 @@ class PredictiveProblem:
                         if k > first:
                             spin = rk[0, 0] * r0[1, 0] - rk[1, 0] * r0[0, 0]
                             g, slip = ca.vertcat(g, pk[:2] - p0[:2], spin), 3
+                    elif (k, area.body) in first_on:
+                        # Second area on the body: its height and the heading of the line
+                        # from the first area to it, both within the tolerance.
+                        other = f"{first_on[(k, area.body)]}_area"
+                        g, slip = pk[2], 1
+                        if k > first:
+                            u_k = pk[:2] - self.poses[k][other][0][:2]
+                            u_0 = p0[:2] - self.poses[first][other][0][:2]
+                            spin = (u_k[0] * u_0[1] - u_k[1] * u_0[0]) / (
+                                ca.norm_2(u_k) * ca.norm_2(u_0)
+                            )
+                            g, slip = ca.vertcat(g, spin), 2
                     else:
+                        first_on[(k, area.body)] = area.name
                         if k == first:
                             g = pk[2]
                         else:
                             g, slip = ca.vertcat(pk[2], pk[:2] - p0[:2]), 2
-                        if (k, area.body) in exact_height:
-                            slip += 1  # its height too may be off by the tolerance
-                        exact_height.add((k, area.body))
+                    if not flat and not rests_on_sole:
                         out.append(
                             Constraint(
                                 f"{area.name} normal near vertical, node {k}",

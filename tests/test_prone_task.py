@@ -331,3 +331,37 @@ def test_no_ground_row_repeats_a_contact_row(aim_prone: PredictiveProblem) -> No
     cos = unit @ unit.T
     np.fill_diagonal(cos, 0.0)
     assert np.max(np.abs(cos)) < 1.0 - 1e-9
+
+
+def test_second_hip_keeps_the_heading_of_the_line_from_the_first(
+    aim_prone: PredictiveProblem, human: HumanModel
+) -> None:
+    """The two hips lie on one body: the second adds only its height and the heading of the
+    hip line. Its rows, in a motion that turns, equal the right hip's height and the sine of
+    the hip line's turn since landing, measured with MuJoCo."""
+    from predyn.optim.dynamics import qpos_from_coordinates
+
+    problem = aim_prone
+    labels = [c.label for c in problem.constraints if c.label.startswith("right_hip on the")]
+    first = int(labels[0].rsplit(" ", 1)[1])
+    k = int(labels[-1].rsplit(" ", 1)[1])
+    block = next(c for c in problem.constraints if c.label == labels[-1])
+    assert block.g.shape[0] == 2
+    rng = np.random.default_rng(5)
+    q0 = coordinates_from_qpos(human.standing_qpos(), problem.base)
+    control = q0[None, :] + rng.normal(0.0, 0.15, (problem.grid.n_control, q0.size))
+    x = problem.pack(control, np.zeros((6 * len(problem.area_names), problem.grid.n_nodes)))
+    value = np.asarray(ca.Function("g", [problem.x], [block.g])(x)).ravel()
+    nodes = problem.grid.b0 @ control
+    model = problem.humans[problem.node_attachment[k]].mj_model
+    data = mujoco.MjData(model)
+    sites = {}
+    for node in (first, k):
+        data.qpos[:] = qpos_from_coordinates(nodes[node], problem.base)
+        mujoco.mj_kinematics(model, data)
+        sites[node] = [data.site(f"{s}_hip_area").xpos.copy() for s in ("left", "right")]
+    u0 = (sites[first][1] - sites[first][0])[:2]
+    uk = (sites[k][1] - sites[k][0])[:2]
+    spin = (uk[0] * u0[1] - uk[1] * u0[0]) / (np.linalg.norm(uk) * np.linalg.norm(u0))
+    np.testing.assert_allclose(value, [sites[k][1][2], spin], atol=1e-9)
+    assert abs(spin) > 1e-3  # the motion does turn the hip line
