@@ -279,7 +279,6 @@ class ClearanceTask(Task):
     """
 
     margin: float = 0.0
-    pairs: CollisionPairs | None = None
     points: tuple[BodyPoint, ...] = ()
     function: Any = None
     """``P (3, n points) -> (clearances, d clearances / d vec(P))``."""
@@ -300,7 +299,7 @@ class ClearanceTask(Task):
         sym = ca.SX.sym("p", 3, len(points))
         clear = pairs.clearances({p: sym[:, i] for i, p in enumerate(points)})
         function = ca.Function("clearance", [sym], [clear, ca.jacobian(clear, ca.vec(sym))])
-        return cls(name, weight, tolerance, margin, pairs, points, function)
+        return cls(name, weight, tolerance, margin, points, function)
 
     def _values(
         self, model: mujoco.MjModel, data: mujoco.MjData

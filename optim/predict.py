@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import NamedTuple
@@ -72,7 +72,7 @@ def initial_final_pose(
     human: HumanModel, task: TaskSpec, target: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """A final posture for the initial guess, from inverse kinematics."""
-    target_t = (float(target[0]), float(target[1]), float(target[2]))
+    target_t = _point3(target)
     if task.name == "kneel":
         return kneeling_aim(human, target_t)
     return standing_aim(human, target_t)
@@ -243,11 +243,12 @@ def predict_chain(
         else:
             final_qpos = chain_guess(human, task, target_v, start_qpos)
             waypoints: dict[int, NDArray[np.float64]] = {}
-            if problem.handovers() and start_qpos is not None:
+            handover_nodes = [k for k, _, _ in problem.handovers()]
+            if handover_nodes and start_qpos is not None:
                 waypoints = projected_guess(human, problem, final_qpos, start_qpos)
                 progress(
                     "  guess: every node on its contacts, both hands on the rifle at the "
-                    f"hand-overs (nodes {[k for k, _, _ in problem.handovers()]})"
+                    f"hand-overs (nodes {handover_nodes})"
                 )
             x0 = problem.initial_guess(final_qpos, waypoints)
         solution = solve(problem, x0)
@@ -306,7 +307,7 @@ def chain_guess(
     The areas that are down at the part's start and stay down are kept where ``start_qpos``
     has them.
     """
-    target_t = (float(target[0]), float(target[1]), float(target[2]))
+    target_t = _point3(target)
     keep = None if start_qpos is None else kept_areas(human, task, start_qpos)
     if task.name == "going_prone_1":
         return kneeling_on_both_knees_pose(human, target_t, keep=keep).qpos
@@ -328,6 +329,7 @@ def handover_waypoints(
     problem: PredictiveProblem,
     final_qpos: NDArray[np.float64],
     start_qpos: NDArray[np.float64] | None,
+    clearances: Mapping[int, ClearanceTask] | None = None,
 ) -> dict[int, NDArray[np.float64]]:
     """Postures with both hands on the rifle at each node where its attachment changes.
 
@@ -337,11 +339,13 @@ def handover_waypoints(
     has them, the others that stay down to the end near where the next posture has them, and
     the task's collision pairs apart (:func:`~predyn.envs.human.poses.supported_pose`).
     Through them, an initial guess nearly meets the rifle continuity rows (seed sec. 6.9).
-    Empty for a task whose attachment does not change.
+    Empty for a task whose attachment does not change. ``clearances`` are the collision
+    tasks per attachment (built from the problem if not given).
     """
     handovers = problem.handovers()
     if not handovers:
         return {}
+    clearances = clearances or _clearance_tasks(problem)
     task = problem.task
     keep = {} if start_qpos is None else kept_areas(human, task, start_qpos)
     waypoints: dict[int, NDArray[np.float64]] = {}
@@ -356,9 +360,9 @@ def handover_waypoints(
             after,
             [f"{a}_area" for a in down],
             keep,
-            _target(problem),
+            _point3(problem.target),
             near,
-            [_clearance_task(problem, old)],
+            [clearances[old]],
             taking=new,
         )
         waypoints[k] = after = pose.qpos
@@ -380,7 +384,8 @@ def projected_guess(
     if it stays down to the end, else where it landed. What is left for the solver is mostly
     the dynamics; the contact, slip, collision and continuity rows nearly hold.
     """
-    waypoints = handover_waypoints(human, problem, final_qpos, start_qpos)
+    clearances = _clearance_tasks(problem)
+    waypoints = handover_waypoints(human, problem, final_qpos, start_qpos, clearances)
     control, _ = problem.unpack(problem.initial_guess(final_qpos, waypoints))
     nodes = problem.grid.b0 @ control
     task, n = problem.task, problem.grid.n_nodes
@@ -405,8 +410,8 @@ def projected_guess(
             guess,
             [f"{a}_area" for a in sorted(down[k])],
             pins,
-            _target(problem),
-            extra=[_clearance_task(problem, attachment)],
+            _point3(problem.target),
+            extra=[clearances[attachment]],
             taking=taking,
         )
         postures[k] = pose.qpos
@@ -414,20 +419,23 @@ def projected_guess(
     return postures
 
 
-def _target(problem: PredictiveProblem) -> tuple[float, float, float]:
-    return (float(problem.target[0]), float(problem.target[1]), float(problem.target[2]))
+def _point3(v: NDArray[np.float64]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def _clearance_task(problem: PredictiveProblem, attachment: int) -> ClearanceTask:
-    """The task's collision pairs apart by :data:`HANDOVER_CLEARANCE`, on one attachment's model."""
-    return ClearanceTask.build(
-        "collision_clearance",
-        1.0,
-        problem.humans[attachment].mj_model,
-        problem.task.collisions,
-        HANDOVER_CLEARANCE,
-        0.05,
-    )
+def _clearance_tasks(problem: PredictiveProblem) -> dict[int, ClearanceTask]:
+    """The task's collision pairs apart by :data:`HANDOVER_CLEARANCE`, per attachment model."""
+    return {
+        attachment: ClearanceTask.build(
+            "collision_clearance",
+            1.0,
+            human.mj_model,
+            problem.task.collisions,
+            HANDOVER_CLEARANCE,
+            0.05,
+        )
+        for attachment, human in problem.humans.items()
+    }
 
 
 def area_positions(

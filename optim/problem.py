@@ -708,10 +708,7 @@ class PredictiveProblem:
         Both hands hold the rifle then.
         """
         out = []
-        for k in range(1, self.grid.n_nodes):
-            old, new = self.node_attachment[k - 1], self.node_attachment[k]
-            if old == new:
-                continue
+        for k, old, new in self.handovers():
             q = q_nodes[k, :].T
             p_old, r_old = self.dyns[old].body_pose(q, RIFLE_BODY)
             p_new, r_new = self.dyns[new].body_pose(q, RIFLE_BODY)

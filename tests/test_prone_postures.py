@@ -35,6 +35,7 @@ from predyn.envs.human.poses import (
     rifle_hold_tasks,
     supported_pose,
 )
+from predyn.envs.human.rifle import Rifle
 
 AVATARS = ("santos", "sophia")
 ATTACHMENT = {"kneeling_on_both_knees": 2, "prone_support": 2, "prone_aim": 1}
@@ -367,11 +368,11 @@ def test_hold_residuals_are_the_rifle_jump_between_the_two_models(holding, takin
 
 
 def _side(attachment: int) -> str:
-    return "left" if attachment == 3 else "right"
+    return Rifle(attachment=attachment).hold_frame()[0]
 
 
 def _point(attachment: int) -> str:
-    return {1: "pistol_grip", 2: "stock_wrist", 3: "handguard"}[attachment]
+    return Rifle(attachment=attachment).hold_frame()[1]
 
 
 def _ground_xy(human, qpos, areas):
