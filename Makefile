@@ -18,11 +18,11 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e ".[rl,dev]"
 	touch $@
 
+# One BLAS thread per process: the small dense problems of the solver and the tests run
+# slower, not faster, with OpenBLAS threads on a 2-core machine.
 demo: $(VENV)/.installed
-	$(BIN)/predyn demo --out $(OUT)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/predyn demo --out $(OUT)
 
-# One BLAS thread per process: the small dense problems of the tests run slower, not faster,
-# with OpenBLAS threads on a 2-core machine.
 test: $(VENV)/.installed
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
