@@ -348,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--solve-task",
         choices=("aim", "kneel"),
         default="aim",
-        help="the motion the demo predicts (default: aim while standing, about two minutes; "
+        help="the motion the demo predicts (default: aim while standing, under a minute; "
         "kneel: kneel then aim, whose cold solve does not converge at present)",
     )
     p.set_defaults(func=_cmd_demo)
