@@ -348,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--solve-task",
         choices=("aim", "kneel"),
         default="aim",
-        help="the motion the demo predicts (default: aim while standing, under a minute; "
+        help="the motion the demo predicts (default: aim while standing, a few minutes; "
         "kneel: kneel then aim, whose cold solve does not converge at present)",
     )
     p.set_defaults(func=_cmd_demo)
