@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from predyn.envs.human.poses import BodyPoint as IKBodyPoint
-from predyn.envs.human.poses import Task, point_jacobian
+from predyn.envs.human.poses import Task, point_jacobian, vec3
 
 BodyPoint = tuple[str, tuple[float, float, float]]
 """A point fixed to a body: ``(body name, position in the body frame, m)``."""
@@ -97,10 +97,6 @@ SPHERE_SPACING = 1.5
 """Largest distance between neighbouring sphere centres of a segment, in radii."""
 
 
-def _rounded(v: NDArray[np.float64]) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
-
-
 def _spheres_along(
     body: str, center: NDArray[np.float64], axis: NDArray[np.float64], half: float, radius: float
 ) -> list[Sphere]:
@@ -111,7 +107,7 @@ def _spheres_along(
     """
     n = max(1, int(np.ceil(2 * half / (SPHERE_SPACING * radius))) + 1) if half > 0 else 1
     offsets = np.linspace(-half, half, n) if n > 1 else np.zeros(1)
-    return [Sphere(body, _rounded(center + t * axis), radius) for t in offsets]
+    return [Sphere(body, vec3(center + t * axis), radius) for t in offsets]
 
 
 def geom_primitives(model: mujoco.MjModel, geom: int, as_spheres: bool) -> list[Primitive]:
@@ -135,7 +131,7 @@ def geom_primitives(model: mujoco.MjModel, geom: int, as_spheres: bool) -> list[
             return list(_spheres_along(body, pos, axes[:, 2], half, radius))
         return [
             Capsule(
-                body, _rounded(pos - half * axes[:, 2]), _rounded(pos + half * axes[:, 2]), radius
+                body, vec3(pos - half * axes[:, 2]), vec3(pos + half * axes[:, 2]), radius
             )
         ]
     if kind in (mujoco.mjtGeom.mjGEOM_ELLIPSOID, mujoco.mjtGeom.mjGEOM_BOX):
@@ -147,7 +143,7 @@ def geom_primitives(model: mujoco.MjModel, geom: int, as_spheres: bool) -> list[
         if kind == mujoco.mjtGeom.mjGEOM_BOX:
             u = axes[:, order[2]] * size[order[2]]
             v = axes[:, order[1]] * size[order[1]]
-            return [Plate(body, _rounded(pos), _rounded(u), _rounded(v), float(size[order[0]]))]
+            return [Plate(body, vec3(pos), vec3(u), vec3(v), float(size[order[0]]))]
         return geom_primitives(model, geom, as_spheres=True)
     raise InvalidCollisionGroup(
         f"geom {model.geom(geom).name!r} of type {mujoco.mjtGeom(kind).name} has no surrogate"
@@ -183,8 +179,8 @@ def body_points(primitive: Primitive) -> list[BodyPoint]:
     c, u, v = (np.asarray(x) for x in (primitive.center, primitive.u, primitive.v))
     return [
         (primitive.body, primitive.center),
-        (primitive.body, _rounded(c + u)),
-        (primitive.body, _rounded(c + v)),
+        (primitive.body, vec3(c + u)),
+        (primitive.body, vec3(c + v)),
     ]
 
 

@@ -19,6 +19,7 @@ from predyn.envs.human.poses import (
     prone_support_pose,
     standing_aim,
     supported_pose,
+    vec3,
 )
 from predyn.envs.tasks import TaskSpec, get_task
 from predyn.envs.tasks.prone import STAND_PRONE_AIM
@@ -72,7 +73,7 @@ def initial_final_pose(
     human: HumanModel, task: TaskSpec, target: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """A final posture for the initial guess, from inverse kinematics."""
-    target_t = _point3(target)
+    target_t = vec3(target)
     if task.name == "kneel":
         return kneeling_aim(human, target_t)
     return standing_aim(human, target_t)
@@ -307,7 +308,7 @@ def chain_guess(
     The areas that are down at the part's start and stay down are kept where ``start_qpos``
     has them.
     """
-    target_t = _point3(target)
+    target_t = vec3(target)
     keep = None if start_qpos is None else kept_areas(human, task, start_qpos)
     if task.name == "going_prone_1":
         return kneeling_on_both_knees_pose(human, target_t, keep=keep).qpos
@@ -360,7 +361,7 @@ def handover_waypoints(
             after,
             [f"{a}_area" for a in down],
             keep,
-            _point3(problem.target),
+            vec3(problem.target),
             near,
             [clearances[old]],
             taking=new,
@@ -410,17 +411,13 @@ def projected_guess(
             guess,
             [f"{a}_area" for a in sorted(down[k])],
             pins,
-            _point3(problem.target),
+            vec3(problem.target),
             extra=[clearances[attachment]],
             taking=taking,
         )
         postures[k] = pose.qpos
     del postures[0]
     return postures
-
-
-def _point3(v: NDArray[np.float64]) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def _clearance_tasks(problem: PredictiveProblem) -> dict[int, ClearanceTask]:

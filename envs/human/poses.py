@@ -822,8 +822,10 @@ def _target_bearing_deg(target: tuple[float, float, float]) -> float:
     return float(np.degrees(np.arctan2(target[1], target[0])))
 
 
-def _vec3(v: FloatArray) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
+def vec3(v: ArrayLike) -> tuple[float, float, float]:
+    """A 3-vector (array, sequence) as a tuple of floats, the form the tasks take points in."""
+    a = np.asarray(v, dtype=float)
+    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def _stance_to_world(xy: tuple[float, float], heading_deg: float, k: float) -> tuple[float, float]:
@@ -934,8 +936,8 @@ def kneeling_tasks(human: HumanModel,
     m = human.mj_model
     hip = m.body_pos[_body_id(m, "right_thigh")]  # right hip joint centre in the pelvis frame
     knee = m.body_pos[_body_id(m, "left_shank")]  # left knee joint centre in the thigh frame
-    buttock = BodyPoint("pelvis", _vec3(hip + k * np.asarray(BUTTOCK_OFFSET_M)))
-    knee_top = BodyPoint("left_thigh", _vec3(knee + k * np.asarray(KNEE_TOP_OFFSET_M)))
+    buttock = BodyPoint("pelvis", vec3(hip + k * np.asarray(BUTTOCK_OFFSET_M)))
+    knee_top = BodyPoint("left_thigh", vec3(knee + k * np.asarray(KNEE_TOP_OFFSET_M)))
     bearing = _target_bearing_deg(target)
     heading = bearing + KNEELING_STANCE_YAW_DEG
     knee_xy = _stance_to_world(KNEELING_RIGHT_KNEE_M, heading, k)
@@ -1160,9 +1162,9 @@ def _clearance(human: HumanModel) -> Task:
     fronts: list[PointRef] = []
     for body in TRUNK_CLEAR_BODIES:
         half_depth = float(m.geom_size[int(m.body_geomadr[_body_id(m, body)])][0])
-        fronts.append(BodyPoint(body, _vec3(_shape_centre(m, body) + (half_depth, 0.0, 0.0))))
+        fronts.append(BodyPoint(body, vec3(_shape_centre(m, body) + (half_depth, 0.0, 0.0))))
     chin = _shape_centre(m, "head") + k * np.asarray(CHIN_OFFSET_M)
-    fronts.append(BodyPoint("head", _vec3(chin)))
+    fronts.append(BodyPoint("head", vec3(chin)))
     return HeightBounds("ground_clearance", 1.0, POSITION_TOLERANCE_M,
                         (*CLEARANCE_SITES, *fronts), 0.0)
 
@@ -1170,7 +1172,7 @@ def _clearance(human: HumanModel) -> Task:
 def _rifle_clear_of_body(human: HumanModel) -> Task:
     """The rifle's points kept out of the head and the trunk (a soft goal)."""
     m = human.mj_model
-    centres = tuple(BodyPoint(b, _vec3(_shape_centre(m, b))) for b in RIFLE_CLEAR_BODIES)
+    centres = tuple(BodyPoint(b, vec3(_shape_centre(m, b))) for b in RIFLE_CLEAR_BODIES)
     return PointsApart("rifle_clear_of_body", 1.0, None, RIFLE_CLEARANCE_SITES, centres,
                        RIFLE_CLEARANCE_M * _stature_ratio(human))
 
@@ -1288,7 +1290,7 @@ def kneeling_on_both_knees_tasks(human: HumanModel, target: tuple[float, float, 
             tasks.append(PointTarget(f"{side}_knee_placement", PRONE_GUIDE_WEIGHT, None,
                                      f"{side}_knee_area", (*knee_guides[side], 0.0), (0, 1)))
         hip = m.body_pos[_body_id(m, f"{side}_thigh")]  # hip joint centre, pelvis frame
-        buttock = BodyPoint("pelvis", _vec3(hip + k * np.asarray(BUTTOCK_OFFSET_M)))
+        buttock = BodyPoint("pelvis", vec3(hip + k * np.asarray(BUTTOCK_OFFSET_M)))
         tasks.append(PointCoincidence(f"buttock_on_{side}_heel", PRONE_SOFT_WEIGHT, None,
                                       buttock, f"{side}_heel_area"))
     if "rifle_butt_area" not in keep:
@@ -1296,7 +1298,7 @@ def kneeling_on_both_knees_tasks(human: HumanModel, target: tuple[float, float, 
         ahead = RIFLE_BUTT_AHEAD_M * k * np.asarray(_yaw_dir(_bearing_from_deg(right_knee,
                                                                                target)))
         tasks.append(PointCoincidence("rifle_butt_toward_target", 1.0, POSITION_TOLERANCE_M,
-                                      "rifle_butt_area", "right_knee_area", _vec3(ahead), (0, 1)))
+                                      "rifle_butt_area", "right_knee_area", vec3(ahead), (0, 1)))
     return tasks + [
         PointCoincidence("left_hand_at_handguard", PRONE_SOFT_WEIGHT, None, "left_grasp",
                          "rifle_handguard"),
@@ -1367,7 +1369,7 @@ def prone_support_tasks(human: HumanModel, target: tuple[float, float, float],
         HeightBounds("pelvis_low", PRONE_SOFT_WEIGHT, None, (BodyPoint("pelvis", (0.0, 0.0, 0.0)),),
                      upper=SUPPORT_PELVIS_MAX_HEIGHT_M * k),
         SiteAxis("rifle_up_forward", PRONE_SOFT_WEIGHT, None, "rifle_rear_sight",
-                 (1.0, 0.0, 0.0), _vec3(bore)),
+                 (1.0, 0.0, 0.0), vec3(bore)),
         _rifle_clear_of_body(human),
         HeightBounds("rifle_butt_off_ground", 1.0, POSITION_TOLERANCE_M, ("rifle_butt",),
                      SUPPORT_BUTT_HEIGHT_M * k),
@@ -1479,7 +1481,7 @@ def rifle_hold_tasks(human: HumanModel, attachment: int) -> list[Task]:
     """
     side, point, rot, _ = replace(human.rifle, attachment=attachment).hold_frame()
     grasp = f"{side}_grasp"
-    axes = tuple((_vec3(rot[:, j]), _vec3(np.eye(3)[j])) for j in (0, 2))
+    axes = tuple((vec3(rot[:, j]), vec3(np.eye(3)[j])) for j in (0, 2))
     return [
         PointCoincidence(f"{side}_hand_at_{point}", 1.0, POSITION_TOLERANCE_M, grasp,
                          f"rifle_{point}"),
