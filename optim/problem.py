@@ -161,6 +161,11 @@ def _smoothstep(s: NDArray[np.float64]) -> NDArray[np.float64]:
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
+def _cross_z(a: Any, b: Any) -> Any:
+    """``(a x b)_z``: for unit horizontal vectors, the sine of the angle from ``a`` to ``b``."""
+    return a[0] * b[1] - a[1] * b[0]
+
+
 def _within(share: float, interval: tuple[float, float] | None) -> bool:
     """Whether a time share lies in a closed share interval (``None``: never)."""
     return interval is not None and interval[0] - 1e-9 <= share <= interval[1] + 1e-9
@@ -508,7 +513,7 @@ class PredictiveProblem:
                     elif flat:
                         g = ca.vertcat(pk[2], rk[0, 2], rk[1, 2])
                         if k > first:
-                            spin = rk[0, 0] * r0[1, 0] - rk[1, 0] * r0[0, 0]
+                            spin = _cross_z(rk[:, 0], r0[:, 0])
                             g, slip = ca.vertcat(g, pk[:2] - p0[:2], spin), 3
                     elif (k, area.body) in first_on:
                         # Second area on the body: its height and the heading of the line
@@ -518,9 +523,7 @@ class PredictiveProblem:
                         if k > first:
                             u_k = pk[:2] - self.poses[k][other][0][:2]
                             u_0 = p0[:2] - self.poses[first][other][0][:2]
-                            spin = (u_k[0] * u_0[1] - u_k[1] * u_0[0]) / (
-                                ca.norm_2(u_k) * ca.norm_2(u_0)
-                            )
+                            spin = _cross_z(u_k, u_0) / (ca.norm_2(u_k) * ca.norm_2(u_0))
                             g, slip = ca.vertcat(g, spin), 2
                     else:
                         first_on[(k, area.body)] = area.name
@@ -613,7 +616,7 @@ class PredictiveProblem:
         return [
             Constraint(
                 "target on the sight line",
-                ca.vertcat(d[2] - u[2], d[0] * u[1] - d[1] * u[0]),
+                ca.vertcat(d[2] - u[2], _cross_z(d, u)),
                 np.zeros(2),
                 np.zeros(2),
             ),
@@ -765,7 +768,7 @@ class PredictiveProblem:
         _, foot_rot = self.poses[-1][f"{self.task.foot_area}_area"]
         e1 = foot_rot[:, 0]
         u = self._ground_line(self.poses[-1]["rifle_rear_sight"][0])
-        cross = e1[0] * u[1] - e1[1] * u[0]  # sin of the angle of the foot right of the line
+        cross = _cross_z(e1, u)  # sin of the angle of the foot right of the line
         dot = e1[0] * u[0] + e1[1] * u[1]
         return [
             Constraint(
