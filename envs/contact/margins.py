@@ -211,12 +211,20 @@ class _MarginLP:
         self.ext[:, self.n_rays :] = perturbation[:, self.comps]
         self.last_arm = arm
         self.loaded = False
-        # Same shapes, new matrix: restart the pool from the last optimal bases that stay
-        # dual feasible.
-        ks = np.flatnonzero(self.last_facet >= 0)
+        # Same shapes, new matrix: restart the pool from the facets whose rays still span a
+        # facet of the new cone (their bases stay dual feasible), the most recently used
+        # first. Each is checked with the LP it bounds best (``p_k`` farthest from its plane).
+        n = self.pool_size
+        order = np.argsort(-self.last_used[:n], kind="stable")
+        sigma = np.where(np.isfinite(self.penalty[:, :n]), self.inv_sigma[:, :n], np.inf)
+        ks = sigma[:, order].argmin(axis=0)  # smallest 1 / sigma, i.e. the largest sigma
+        usable = np.isfinite(sigma[ks, order])
+        order, ks = order[usable], ks[usable]
         bases = np.empty((len(ks), 6), dtype=np.intp)
-        bases[:, :5] = self.facet_rays[self.last_facet[ks]]
+        bases[:, :5] = self.facet_rays[order]
         bases[:, 5] = self.n_rays + ks
+        last = self.last_facet.copy()
+        used = self.last_used[order]
         self.pool_size = 0
         self.facet_keys = {}
         self.last_facet[:] = -1
@@ -224,6 +232,11 @@ class _MarginLP:
             binv, ok = self._invert(ks, bases)
             for r in np.flatnonzero(ok).tolist():
                 self._add_facet(int(ks[r]), bases[r], binv[r])
+            # Their ages, and the LPs' last optimal facets where those carried over.
+            self.last_used[: self.pool_size] = used[ok]
+            kept = {int(i): int(j) for j, i in enumerate(order[ok].tolist())}
+            for k, i in enumerate(last.tolist()):
+                self.last_facet[k] = kept.get(i, -1)
 
     def solve(self, rhs: np.ndarray, force: float) -> np.ndarray:
         """The ten margins for a scaled right-hand side, (10,) (see the class docstring)."""
@@ -551,8 +564,13 @@ DUAL_SIMPLEX_PIVOTS = 30
 """Largest number of dual simplex pivots from a stored basis before HiGHS is called."""
 POOL_SIZE = 256
 """Facets kept per structure of areas (the least recently used is replaced)."""
-TIE_TOLERANCE = 1e-9
-"""Facets whose bound is within this (relative, scaled units) of the tightest are tried."""
+TIE_TOLERANCE = 1e-6
+"""Facets whose bound is within this (relative, scaled units) of the tightest are tried.
+
+A stored facet is valid to the dual tolerance only, so a nearly parallel one can bound an LP
+a few 1e-9 below its optimum; the facet that attains it must still be tried (any primal
+feasible vertex of a stored, dual feasible basis is optimal, so trying more costs no
+exactness)."""
 SIGMA_TOLERANCE = 1e-9
 """Smallest ``-c_k h . p_k`` (unit facet normal) for a facet to bound margin ``k``."""
 REFACTOR_PIVOTS = 8

@@ -1,3 +1,6 @@
+import importlib
+from collections import OrderedDict
+
 import numpy as np
 import pytest
 from contact_brute import seeds
@@ -184,3 +187,44 @@ def test_infeasible_lines_are_nan_as_in_linprog():
         np.testing.assert_allclose(fast[ok], ref[ok], rtol=1e-6, atol=1e-6)
         seen_nan += int(np.isnan(ref).any())
     assert seen_nan > 0
+
+
+def _counting_pool(monkeypatch):
+    """Count the facets the slow path adds, split by whether the pool already held them."""
+    margins = importlib.import_module("predyn.envs.contact.margins")
+    counts = {"new": 0, "known": 0}
+    add = margins._MarginLP._add_facet
+
+    def counted(self, k, basis, binv):
+        key = tuple(sorted(basis[:5].tolist()))
+        counts["known" if key in self.facet_keys else "new"] += 1
+        return add(self, k, basis, binv)
+
+    monkeypatch.setattr(margins._MarginLP, "_add_facet", counted)
+    monkeypatch.setattr(margins, "_CACHE", OrderedDict())
+    monkeypatch.setattr(margins, "_LAST", [None])
+    return margins, counts
+
+
+def test_the_facet_pool_carries_over_when_the_areas_move(monkeypatch):
+    """Moved areas (same shapes) keep every stored facet that stays one of the new cone, not
+    only the ten LPs' last optimal ones, and the margins still equal linprog's."""
+    margins, _ = _counting_pool(monkeypatch)
+    rng = np.random.default_rng(4)
+    about = np.array([0.25, 0.0, 0.0])
+    base = np.array([20.0, -15.0, -700.0, 10.0, -25.0, 4.0])
+    areas = _areas()
+    for _ in range(100):
+        stability_margins(base + rng.normal(size=6) * [40, 30, 60, 30, 30, 5], about, areas)
+    lp = margins._LAST[0]
+    before = lp.pool_size
+    assert before > 20
+    moved = [a.placed(a.center + [0.002, 0.001, 0.0], a.e1, a.e3) for a in areas]
+    lp.set_pose(moved, about)
+    assert lp.pool_size > 10
+    assert lp.pool_size >= 0.8 * before
+    for _ in range(40):
+        ige = base + rng.normal(size=6) * [40, 30, 60, 30, 30, 5]
+        fast = stability_margins(ige, about, moved).as_array()
+        ref = stability_margins(ige, about, moved, backend="linprog").as_array()
+        np.testing.assert_allclose(fast, ref, rtol=1e-6, atol=1e-6)

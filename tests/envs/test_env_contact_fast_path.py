@@ -37,6 +37,8 @@ STEPS = {"hold": 150, "random": 600}
 """Steps per policy: random actions mostly fall, and only some of their steps have a
 feasible or re-partitioned contact to check."""
 REL = 1e-6
+STEPS_POOL = 900
+"""Hold steps of the facet-pool test (six episodes: the near ties show up after a few)."""
 
 
 def _fresh(monkeypatch, call):
@@ -151,3 +153,29 @@ def test_contact_results_equal_fresh_solves(env_id, policy, monkeypatch):
         # body, so fewer of its steps reach the effort QP.
         least = 10 if env_id == "predyn/Prone-v0" else 50
         assert seen.get("effort", 0) >= least, seen
+
+
+def test_a_stored_facet_that_is_optimal_settles_its_margin_without_pivots(monkeypatch):
+    """A stored facet is valid only to the dual tolerance, so a nearly parallel one (the sole
+    and toe areas of a foot give many) can bound a margin slightly below its optimum: the
+    pool must still try the facet that attains it, not pivot back to a facet it holds."""
+    margins = importlib.import_module("predyn.envs.contact.margins")
+    counts = {"new": 0, "known": 0}
+    add = margins._MarginLP._add_facet
+
+    def counted(self, k, basis, binv):
+        key = tuple(sorted(basis[:5].tolist()))
+        counts["known" if key in self.facet_keys else "new"] += 1
+        return add(self, k, basis, binv)
+
+    monkeypatch.setattr(margins._MarginLP, "_add_facet", counted)
+    env = gym.make("predyn/Aim-v0")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(STEPS_POOL):
+        _, _, terminated, truncated, _ = env.step(_hold_action(env, rng, 0.01))
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    assert counts["new"] > 20, counts
+    assert counts["known"] <= 0.02 * counts["new"], counts
