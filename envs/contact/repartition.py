@@ -18,11 +18,13 @@ One persistent problem is cached per structure (the objective, the ordered shape
 areas and ``nv``). When its matrices are unchanged the last optimal active set is tried
 first: its KKT system gives the solution as an affine map of the IGE wrench, and when that
 point satisfies the KKT conditions it is the exact optimum (``status == "ACTIVE_SET"``).
-Otherwise (and always for ``"effort"``, whose Hessian moves with the posture) the dual
-active-set method of Goldfarb and Idnani (1983), in range-space form from the last optimal
-active set (:class:`_RangeSpace`), finds the new optimal set, which is then certified by the
-full KKT system; where it stops early (rounding: ``P`` is ill-conditioned), primal-dual
-active-set iterations (Hintermueller, Ito and Kunisch 2002) go on from where it stopped.
+Otherwise (and always for ``"effort"``, whose Hessian moves with the posture) a dual
+active-set method finds the new optimal set, which is then certified by the KKT conditions:
+DAQP (Arnstroem, Bemporad and Axehill 2022, compiled), else, or when DAQP's answer fails the
+certificate, the method of Goldfarb and Idnani (1983) in range-space form from the last
+optimal active set (:class:`_RangeSpace`); where that stops early (rounding: ``P`` is
+ill-conditioned), primal-dual active-set iterations (Hintermueller, Ito and Kunisch 2002) go
+on from where it stopped.
 Only when they fail is the QP solved by HiGHS (an active-set QP method, persistent per
 structure), whose active set is then polished to the exact KKT point
 (``status == "POLISHED"``); HiGHS also proves infeasibility, unless the least-violation QP's
@@ -70,6 +72,11 @@ from predyn.envs.contact.constraints import (
 )
 from predyn.envs.contact.highs import HIGHS, colwise, new_highs
 
+try:
+    import daqp as _daqp
+except ImportError:  # pragma: no cover - daqp is a dependency; the range-space method remains
+    _daqp = None
+
 Objective = Literal["effort", "wrench_norm", "com_aligned"]
 OBJECTIVES: tuple[str, ...] = ("effort", "wrench_norm", "com_aligned")
 
@@ -88,6 +95,14 @@ ACTIVE_SET_SHORTCUT = True
 """Use the active-set methods (the last optimal active set when P and A are unchanged, the
 dual active-set method from it otherwise) before HiGHS; every answer is the QP's exact KKT
 solution, certified. False: HiGHS (or OSQP) and the polish only, the plain path."""
+USE_DAQP = True
+"""Find the optimal active set with DAQP (Arnstroem, Bemporad and Axehill 2022: the dual
+active-set method in compiled code, about 25 us for these QPs against 200-250 us for the
+range-space method in Python) before the range-space method; its active set is certified by
+the full KKT system like any other. False: the range-space method alone."""
+DAQP_PRIMAL_TOLERANCE = 1e-10
+"""DAQP's primal tolerance (scaled rows; its default 1e-6 leaves rows violated by more than
+the certificate's 1e-9)."""
 USE_HIGHS = True
 """Solve the main and least-violation QPs with HiGHS when the active-set shortcut fails
 (OSQP otherwise, and when no HiGHS bindings are installed)."""
@@ -1132,6 +1147,23 @@ def _dual_active_set(
     active-set updates go on from the rows it reached (``(None, None)`` if they fail too, or
     when the method stopped on a row it could not add, the sign of an infeasible balance).
     """
+    if USE_DAQP and _daqp is not None:
+        flag, solution = _daqp_solve(struct.p_dense, struct.q, struct.a_dense, rhs)
+        if flag == _DAQP_INFEASIBLE:
+            struct.reached = _NO_ROWS
+            return None, None  # most likely infeasible: the caller tries to prove it
+        if solution is not None:
+            point, rows, _ = solution
+            struct.reached = rows
+            if struct.objective == "effort":
+                # P changes with every call: only the point and its active set are kept.
+                struct.active_set = None
+                struct.last_active = rows
+                return None, point
+            compiled = _ActiveSetMap.build(struct, rows)
+            mapped = compiled.solve(rhs) if compiled is not None else None
+            if compiled is not None and mapped is not None:
+                return compiled, mapped
     space = struct.range_space()
     active, converged = space.dual_active_set(start, rhs)
     struct.reached = active
@@ -1161,6 +1193,51 @@ def _dual_active_set(
     if x is not None:
         return found, x
     return _active_set_search(struct.p_dense, struct.q, struct.a_dense, found, rhs)
+
+
+def _daqp_solve(
+    p: np.ndarray, q: np.ndarray, a: np.ndarray, rhs: np.ndarray
+) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+    """``min 1/2 x^T P x + q^T x``, ``a[:6] x = rhs``, ``a[6:] x >= 0`` by DAQP, certified.
+
+    Returns DAQP's exit flag and, when its answer passes the KKT test of
+    :func:`_kkt_point` (same tolerances), the optimum ``x``, its active area rows (indices
+    into ``a[6:]``, the rows with a nonzero multiplier) and the multipliers ``nu`` (m,) with
+    ``P x + q + A^T nu = 0``; None otherwise. An infeasibility DAQP
+    reports is for the caller to prove (or HiGHS to refute).
+    """
+    m = a.shape[0]
+    upper = np.full(m, np.inf)
+    lower = np.zeros(m)
+    upper[:6] = rhs
+    lower[:6] = rhs
+    sense = np.zeros(m, dtype=np.int32)
+    sense[:6] = _DAQP_EQUALITY
+    x, _, flag, info = _daqp.solve(p, q, a, upper, lower, sense, primal_tol=DAQP_PRIMAL_TOLERANCE)
+    if flag != _DAQP_OPTIMAL:
+        return flag, None
+    nu = info["lam"]  # P x + q + A^T nu = 0, nu <= 0 on active area rows (as in the maps)
+    active = np.flatnonzero(nu[6:] != 0.0)
+    rows = a @ x
+    tol = _ActiveSetMap.TOLERANCE
+    scale = 1.0 + max(1.0, float(np.abs(q).max()), float(np.abs(rhs).max()))
+    stationarity = p @ x + q + a.T @ nu
+    if not (
+        float(np.abs(stationarity).max()) <= 1e-9 * scale  # also catches NaN
+        and float(np.abs(rows[:6] - rhs).max()) <= 1e-9 * scale
+        and float(rows[6:].min()) >= -tol
+        and (not len(active) or float(np.abs(rows[6:][active]).max()) <= 1e-9 * scale)
+        and float(nu[6:].max()) <= tol * (1.0 + float(np.abs(nu).max()))
+    ):
+        return flag, None
+    return flag, (x, active, nu)
+
+
+_DAQP_EQUALITY = 5
+"""DAQP's ``sense`` flag of an equality row."""
+_DAQP_OPTIMAL = 1
+_DAQP_INFEASIBLE = -1
+"""DAQP's exit flags of an optimum and of a primal infeasible problem."""
 
 
 def _active_set_search(
@@ -1270,12 +1347,18 @@ def _least_violation_exact(
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """The least-violation QP's certified optimum by the dual active-set method, or None.
 
-    Warm-started from where the main QP's method stopped, else from the last optimum; returns
-    the solution (nx + 6,) and the balance rows' multipliers (6,).
+    By DAQP, else by the range-space method warm-started from where the main QP's method
+    stopped, else from the last optimum; returns the solution (nx + 6,) and the balance rows'
+    multipliers (6,).
     """
     p_dense, a_full, _, _ = _least_violation_problem(struct, offset, moment_scale)
     q = np.zeros(struct.nx + 6)
     rhs = struct.lower[:6]
+    if USE_DAQP and _daqp is not None:
+        _, solution = _daqp_solve(p_dense, q, a_full, rhs)
+        if solution is not None:
+            point, struct.slack_active, nu = solution
+            return point, nu[:6]
     space = _RangeSpace(p_dense, q, a_full)
     # From the rows where the main QP stopped (near the least violation), else the last one.
     active, converged = space.dual_active_set(struct.reached, rhs)

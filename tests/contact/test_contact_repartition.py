@@ -232,11 +232,15 @@ def test_active_set_shortcut_agrees_with_osqp_along_a_trajectory(monkeypatch):
         np.testing.assert_allclose(a.residual, 0.0, atol=1e-3)
 
 
-def test_dual_active_set_method_agrees_with_highs_on_noisy_effort_problems(monkeypatch):
+@pytest.mark.parametrize("use_daqp", [True, False], ids=["daqp", "range_space"])
+def test_dual_active_set_method_agrees_with_highs_on_noisy_effort_problems(monkeypatch, use_daqp):
     """The effort QP changes every step (its Hessian with the posture): the dual active-set
-    method from the last active set must reach HiGHS's optimum (objective value; the
-    wrenches only to the regulariser's weak hold on them) and feasibility verdict."""
+    method (DAQP, or the range-space method from the last active set) must reach HiGHS's
+    optimum (objective value; the wrenches only to the regulariser's weak hold on them) and
+    feasibility verdict."""
     rp = importlib.import_module("predyn.envs.contact.repartition")
+    monkeypatch.setattr(rp, "USE_DAQP", use_daqp)
+    clear_cache()
     rng = np.random.default_rng(11)
     areas = _stance()
     com = np.array([0.3, 0.0, 0.8])
@@ -259,10 +263,13 @@ def test_dual_active_set_method_agrees_with_highs_on_noisy_effort_problems(monke
         np.testing.assert_allclose(_total(areas, a.wrenches, com), -ige, atol=1e-3)
 
 
-def test_infeasible_answers_equal_the_plain_path(monkeypatch):
+@pytest.mark.parametrize("use_daqp", [True, False], ids=["daqp", "range_space"])
+def test_infeasible_answers_equal_the_plain_path(monkeypatch, use_daqp):
     """Proven infeasible by the least-violation QP's multipliers (Farkas) instead of HiGHS:
     the same least-violating wrenches and violation as the plain path."""
     rp = importlib.import_module("predyn.envs.contact.repartition")
+    monkeypatch.setattr(rp, "USE_DAQP", use_daqp)
+    clear_cache()
     areas = _stance(3)
     com = np.array([0.2, 0.0, 1.0])
     rng = np.random.default_rng(5)
