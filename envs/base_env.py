@@ -135,12 +135,13 @@ def _support_polygon(areas: list[ContactArea]) -> tuple[FloatArray, FloatArray]:
     Andrew's monotone chain over the areas' corners (x, y); ``normals @ p <= offsets`` inside.
     The areas are horizontal: ``e2 = e3 x e1`` is ``e1`` turned by 90 deg about z.
     """
-    corners = np.array([a.vertices for a in areas])  # (n, m, 2) in the planes
-    centers = np.array([a.center[:2] for a in areas])  # (n, 2)
-    axes = np.array([a.e1[:2] for a in areas])  # (n, 2)
-    x = centers[:, 0:1] + corners[..., 0] * axes[:, 0:1] - corners[..., 1] * axes[:, 1:2]
-    y = centers[:, 1:2] + corners[..., 0] * axes[:, 1:2] + corners[..., 1] * axes[:, 0:1]
-    pts = sorted(zip(x.ravel().tolist(), y.ravel().tolist(), strict=True))
+    pts: list[tuple[float, float]] = []  # corners (x, y), in floats: a few dozen points
+    for area in areas:
+        cx, cy = area.center[:2].tolist()
+        ux, uy = area.e1[:2].tolist()
+        for vx, vy in area.vertices.tolist():
+            pts.append((cx + vx * ux - vy * uy, cy + vx * uy + vy * ux))
+    pts.sort()
 
     def half(seq: list[tuple[float, float]]) -> list[tuple[float, float]]:
         chain: list[tuple[float, float]] = []
@@ -153,12 +154,16 @@ def _support_polygon(areas: list[ContactArea]) -> tuple[FloatArray, FloatArray]:
             chain.append(p)
         return chain
 
-    lower, upper = half(pts), half(pts[::-1])
-    hull = np.array(lower[:-1] + upper[:-1])  # counter-clockwise
-    edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.column_stack([edges[:, 1], -edges[:, 0]])
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return normals, np.einsum("ij,ij->i", normals, hull)
+    hull = half(pts)[:-1] + half(pts[::-1])[:-1]  # counter-clockwise
+    normals: list[tuple[float, float]] = []
+    offsets: list[float] = []
+    for (ax, ay), (bx, by) in zip(hull, hull[1:] + hull[:1], strict=True):
+        nx, ny = by - ay, ax - bx  # the edge turned clockwise: outward
+        scale = 1.0 / math.hypot(nx, ny)
+        nx, ny = nx * scale, ny * scale
+        normals.append((nx, ny))
+        offsets.append(nx * ax + ny * ay)
+    return np.array(normals), np.array(offsets)
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -673,10 +678,6 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             feasible = False
         else:
             areas = self._contact_areas(active)
-            full = np.empty((len(areas), 6, m.nv))  # world Jacobians at the area centres
-            for k, i in enumerate(np.flatnonzero(active).tolist()):
-                mujoco.mj_jac(m, d, full[k, :3], full[k, 3:], areas[k].center, self._area_body[i])
-            jac = full[:, :, 6:]  # (n, 6, 49) actuated columns
             # Margins about a ground point (the mean area centre): moment margins do not
             # depend on it, and a force perturbation acting on the ground measures slipping.
             about = self._margin_about
@@ -687,6 +688,10 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
                 return self._unsupported(
                     ige, com, scheduled, touching, active, areas, about, ige_about, excess
                 )
+            full = np.empty((len(areas), 6, m.nv))  # world Jacobians at the area centres
+            for k, i in enumerate(np.flatnonzero(active).tolist()):
+                mujoco.mj_jac(m, d, full[k, :3], full[k, 3:], areas[k].center, self._area_body[i])
+            jac = full[:, :, 6:]  # (n, 6, 49) actuated columns
             # Whether a feasible partition exists is decided by the margin LPs (exactly: every
             # margin >= 0) while the areas stay put, their facets being cached, else by the
             # wrench-norm QP (well conditioned, solved by its cached active set while the areas

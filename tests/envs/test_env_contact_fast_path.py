@@ -179,3 +179,33 @@ def test_a_stored_facet_that_is_optimal_settles_its_margin_without_pivots(monkey
     env.close()
     assert counts["new"] > 20, counts
     assert counts["known"] <= 0.02 * counts["new"], counts
+
+
+def test_support_polygon_equals_the_convex_hull_of_the_corners():
+    """The ZMP pre-test's polygon (monotone chain) against scipy's Qhull on random rotated
+    rectangles: the same facets, so the same inside/outside verdict for any point."""
+    from scipy.spatial import ConvexHull
+
+    from predyn.envs.base_env import _support_polygon
+    from predyn.envs.contact import ContactArea
+
+    rng = np.random.default_rng(12)
+    for _ in range(100):
+        areas = []
+        for _ in range(int(rng.integers(1, 6))):
+            turn = rng.uniform(0.0, 2.0 * np.pi)
+            areas.append(
+                ContactArea.rectangle(
+                    (*rng.normal(size=2), 0.0),
+                    (rng.uniform(0.05, 0.3), rng.uniform(0.05, 0.2)),
+                    axis=(np.cos(turn), np.sin(turn), 0.0),
+                )
+            )
+        normals, offsets = _support_polygon(areas)
+        corners = np.concatenate([a.world_vertices()[:, :2] for a in areas])
+        hull = ConvexHull(corners)
+        assert len(normals) == len(hull.equations)
+        np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+        for point in rng.normal(size=(50, 2)) * 1.5:
+            inside = bool((hull.equations[:, :2] @ point + hull.equations[:, 2]).max() <= 0.0)
+            assert inside == bool((normals @ point - offsets).max() <= 0.0)
