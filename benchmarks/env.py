@@ -11,8 +11,9 @@ task, because the contact work depends on the motion:
   rebuilt every step, most partitions are infeasible and go through the least-violation QP.
 
 "contact share" is the share of the step time spent in ``_contact_analysis``: inverse dynamics
-of the realised step, contact areas and Jacobians, the re-partition QPs (active-set search,
-HiGHS when it fails) and the ten HiGHS margins. gymnasium's ``Humanoid-v5`` (random actions)
+of the realised step, contact areas and Jacobians, the re-partition QPs (DAQP's dual active-set
+method, certified; the Python active-set methods and HiGHS when it fails) and the ten margin
+LPs (a pool of facets, dual simplex pivots, HiGHS). gymnasium's ``Humanoid-v5`` (random actions)
 is measured in the same run and the ratio printed: every measurement is split into rounds,
 each followed by a Humanoid-v5 round of as many steps, and the medians over the rounds are
 printed (the machine may be shared: a load that changes during the run then weighs on both

@@ -351,7 +351,12 @@ class _MarginLP:
             reduced[j] = 0.0
             reduced[basis[p]] = theta
             entering = binv @ rays[:, j]  # (6,)
-            row = binv[p] / entering[p]
+            pivot = float(entering[p])
+            if not abs(pivot + float(neg[j])) <= 1e-6 * float(neg[j]):
+                # The inverse has lost its accuracy (the basis is near singular): the pivot
+                # element computed two ways disagrees. HiGHS decides.
+                return False
+            row = binv[p] / pivot
             binv -= np.outer(entering, row)
             binv[p] = row
             basis[p] = j

@@ -209,3 +209,35 @@ def test_support_polygon_equals_the_convex_hull_of_the_corners():
         for point in rng.normal(size=(50, 2)) * 1.5:
             inside = bool((hull.equations[:, :2] @ point + hull.equations[:, 2]).max() <= 0.0)
             assert inside == bool((normals @ point - offsets).max() <= 0.0)
+
+
+@pytest.mark.slow
+def test_long_mixed_runs_raise_no_floating_point_warnings():
+    """The solvers' caches are shared by every environment of a process: the aim task's facet
+    pools, then the kneel task's, over thousands of steps. A basis inverse that loses its
+    accuracy after many pivots must hand the LP to HiGHS, not divide by a zero pivot."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for env_id, policy in [
+            ("predyn/Aim-v0", "hold"),
+            ("predyn/Aim-v0", "random"),
+            ("predyn/Kneel-v0", "hold"),
+        ]:
+            env = gym.make(env_id)
+            env.reset(seed=0)
+            env.action_space.seed(0)
+            rng = np.random.default_rng(0)
+            for _ in range(20):
+                env.step(env.action_space.sample())
+            env.reset(seed=0)
+            for _ in range(2000):
+                if policy == "hold":
+                    action = _hold_action(env, rng, 0.01)
+                else:
+                    action = env.action_space.sample()
+                _, _, terminated, truncated, _ = env.step(action)
+                if terminated or truncated:
+                    env.reset()
+            env.close()
