@@ -94,7 +94,8 @@ ZMP_MIN_NORMAL_SHARE = 0.05
 """ZMP method: the smallest total normal ground reaction, a share of body weight."""
 ZMP_DISTANCE_EPS_M = 1e-4
 """ZMP method: smoothing length of the area-to-ZMP distances of the partition ratios, m."""
-"""Allowed distance of the right eye behind the rear sight along the sight line, m."""
+SITE_IN_PLANE_M = 1e-9
+"""A ground site this close to a flat area's plane (body frame) lies on the area."""
 
 
 @dataclass(frozen=True)
@@ -547,18 +548,42 @@ class PredictiveProblem:
                     k += 1
         return out
 
-    def _ground_constraints(self) -> list[Constraint]:
-        """Sites at or above the ground, but for a site whose own contact area is down.
+    def ground_site_areas(self) -> dict[str, tuple[str, ...]]:
+        """For each ground site, the contact areas whose being down fixes its height at zero.
 
-        There its height is fixed at zero already, and the two rows would be one row twice:
-        with many such pairs the multipliers are not unique and IPOPT's duals grow without
-        bound. (Likewise the rows bounding a cosine have no upper bound of 1: at 1 their
-        gradient vanishes.)
+        A site's own area (the knees, elbows), and a flat area on the same body whose plane
+        holds the site (the heel points on the sole, the toe points on the toes): with that
+        area down, the site lies on the ground.
         """
+        model = self.human.mj_model
+        out: dict[str, tuple[str, ...]] = {}
+        for name in GROUND_SITES:
+            site = model.site(name)
+            body = model.body(int(site.bodyid[0])).name
+            local = np.asarray(site.pos, dtype=float)
+            out[name] = tuple(
+                a.name
+                for a in self.body_areas
+                if a.name == name
+                or (a.body == body and abs(float(a.e3 @ (local - a.center))) < SITE_IN_PLANE_M)
+            )
+        return out
+
+    def _ground_constraints(self) -> list[Constraint]:
+        """Sites at or above the ground, but for a site that an area down holds on it.
+
+        There its height is fixed at zero already (:meth:`ground_site_areas`), and the row
+        would repeat the contact rows: with many such rows the multipliers are not unique and
+        IPOPT's duals grow without bound. (Likewise the rows bounding a cosine have no upper
+        bound of 1: at 1 their gradient vanishes.)
+        """
+        held = self.ground_site_areas()
         heights = []
         for k in range(int(self._start_fixed), self.grid.n_nodes):
             down = {self.area_names[a] for a in np.flatnonzero(self.active[k])}
-            heights += [self.poses[k][name][0][2] for name in GROUND_SITES if name not in down]
+            heights += [
+                self.poses[k][name][0][2] for name in GROUND_SITES if not down & set(held[name])
+            ]
         g = ca.vertcat(*heights)
         return [
             Constraint(

@@ -228,3 +228,46 @@ def test_left_palm_up_and_head_forward_at_every_node(human, aim):
         assert -palm[2, 2] >= 0.5 - 1e-6  # palm faces up
         assert abs(hand[:, 2] @ bore / np.linalg.norm(bore)) <= 0.35 + 1e-6  # across the rifle
         assert head[2, 2] >= 0.7 - 1e-6 and abs(head[2, 0]) <= 0.7 + 1e-6  # upright, forward
+
+
+def test_ground_rows_of_sites_on_a_flat_area_down_are_left_out(human):
+    """With the soles and toes flat on the ground, the heel and toe points lie on it: their
+    ground-penetration rows would be active and combinations of the contact rows (height and
+    normal), the Jacobian rank-deficient and IPOPT's multipliers unbounded. Standing still at
+    every node (interpolating grid: node values independent), the active contact and ground
+    rows have full row rank, and every site left out is on the ground (MuJoCo kinematics)."""
+    import casadi as ca
+    import mujoco
+
+    from predyn.envs.human.contact_areas import GROUND_SITES
+    from predyn.optim.dynamics import coordinates_from_qpos
+    from predyn.optim.problem import PredictiveProblem
+
+    grid = SolverConfig(n_nodes=5, n_control=5)
+    problem = PredictiveProblem(human, AIM, np.array(AIM.default_target), grid)
+    held = problem.ground_site_areas()
+    feet = {s for s in GROUND_SITES if "heel" in s or "toe" in s}
+    assert {s for s, areas in held.items() if areas} == feet  # the aim's areas are the feet
+    standing = human.standing_qpos()
+    data = mujoco.MjData(human.mj_model)
+    data.qpos[:] = standing
+    mujoco.mj_kinematics(human.mj_model, data)
+    for site in feet:
+        assert abs(data.site(site).xpos[2]) < 1e-9, site
+    blocks = [
+        c
+        for c in problem.constraints
+        if c.label == "no ground penetration" or " on the ground, node " in c.label
+    ]
+    lb = np.concatenate([c.lb for c in blocks])
+    ub = np.concatenate([c.ub for c in blocks])
+    g = ca.vertcat(*[c.g for c in blocks])
+    rows_fn = ca.Function("rows", [problem.x, problem.p], [g, ca.jacobian(g, problem.x)])
+    q = coordinates_from_qpos(standing, problem.base)
+    control = np.repeat(q[None, :], problem.grid.n_control, axis=0)
+    x = problem.pack(control, np.zeros((6 * len(problem.area_names), problem.grid.n_nodes)))
+    value, jac = rows_fn(x, problem.target)
+    value = np.asarray(value).ravel()
+    active = (np.abs(value - lb) < 1e-9) | (np.abs(value - ub) < 1e-9)
+    singular = np.linalg.svd(np.asarray(ca.DM(jac))[active], compute_uv=False)
+    assert singular[-1] > 1e-4 * singular[0], singular[-5:]
