@@ -473,8 +473,12 @@ class PredictiveProblem:
 
         - a flat area (sole, toes) lies flat: height zero and normal up when it lands, then
           its centre and heading stay put;
-        - a flat area on the toes whose foot sole is down too needs only its height: the toe
-          joint is the one freedom left between them;
+        - a flat area on the toes whose foot sole is down too needs one row, the toe joint
+          being the one freedom left between them: the toe lies flat in the sole's plane (its
+          normal has no component along the sole's forward axis), where the toe area meets the
+          ground. Its height would say the same, but with a gradient of only the toe area's
+          depth below the toe joint (3.6 cm per radian of flexion): nearly a combination of
+          the sole's rows, whose multipliers grew to 3e4 and stalled the kneel solve;
         - a rounded area (knee, elbow, hip, palm, rifle butt) touches with its centre (height
           zero), its normal within ``ROUNDED_CONTACT_CONE_DEG`` of vertical, and then does not
           slide.
@@ -510,7 +514,7 @@ class PredictiveProblem:
                     rests_on_sole = sole in index and self.active[k, index[sole]]
                     slip = 0  # rows after the touch-down rows that may slip by the tolerance
                     if rests_on_sole:
-                        g = pk[2]
+                        g = ca.dot(rk[:, 2], self.poses[k][f"{sole}_area"][1][:, 0])
                     elif flat:
                         g = ca.vertcat(pk[2], rk[0, 2], rk[1, 2])
                         if k > first:

@@ -271,3 +271,36 @@ def test_ground_rows_of_sites_on_a_flat_area_down_are_left_out(human):
     active = (np.abs(value - lb) < 1e-9) | (np.abs(value - ub) < 1e-9)
     singular = np.linalg.svd(np.asarray(ca.DM(jac))[active], compute_uv=False)
     assert singular[-1] > 1e-4 * singular[0], singular[-5:]
+
+
+def test_a_toe_on_its_sole_is_held_by_a_row_that_moves_with_the_toe_joint(human):
+    """A toe area whose sole is down has one row left, for the toe joint. Its height would do,
+    but moves only by the toe area's depth below the joint (3.6 cm per radian): nearly a
+    combination of the sole's rows, with multipliers of 3e4 at a stalled kneel solve. The row
+    kept is zero standing (toe flat, on the ground) and moves about one per radian."""
+    import casadi as ca
+
+    from predyn.optim.dynamics import coordinates_from_qpos
+    from predyn.optim.problem import PredictiveProblem
+
+    grid = SolverConfig(n_nodes=5, n_control=5)
+    problem = PredictiveProblem(human, AIM, np.array(AIM.default_target), grid)
+    model = human.mj_model
+    q = coordinates_from_qpos(human.standing_qpos(), problem.base)
+    n_areas = len(problem.area_names)
+    for side in ("left", "right"):
+        rows = [c for c in problem.constraints if c.label.startswith(f"{side}_toe on the ground")]
+        assert rows and all(c.g.shape[0] == 1 for c in rows)
+        g_fn = ca.Function("g", [problem.x, problem.p], [ca.vertcat(*[c.g for c in rows])])
+        dof = int(model.jnt_dofadr[model.joint(f"{side}_toe_flexion").id])
+
+        def rows_at(flexion: float, dof: int = dof, g_fn=g_fn) -> np.ndarray:
+            control = np.repeat(q[None, :], problem.grid.n_control, axis=0)
+            control[:, dof] += flexion
+            x = problem.pack(control, np.zeros((6 * n_areas, problem.grid.n_nodes)))
+            return np.asarray(g_fn(x, problem.target)).ravel()
+
+        np.testing.assert_allclose(rows_at(0.0), 0.0, atol=1e-12)
+        rate = (rows_at(1e-4) - rows_at(-1e-4)) / 2e-4
+        assert np.all(np.abs(rate) > 0.5), rate
+
