@@ -614,17 +614,20 @@ class PredictiveProblem:
                 np.zeros(2 * self.nv),
             ),
         ]
+        fixed = self._start_dofs()
+        out.append(Constraint("start posture", q0[fixed], start[fixed], start[fixed]))
+        return out
+
+    def _start_dofs(self) -> list[int]:
+        """Coordinates the start posture fixes."""
         if self.task.start == "standing":
             # The avatar stands at the origin; only its heading is free (the natural point of
             # aim). Leaving the position free too lets it drift to its bounds: the objective is
             # nearly flat in it.
-            fixed = [0, 1, 2, 4, 5] + list(range(N_BASE, self.nv))
-        elif self.task.start == "given":
-            fixed = list(range(self.nv))  # the end of the previous part of the motion
-        else:
-            fixed = [0, 1]  # the pelvis starts above the origin; the posture is predicted
-        out.append(Constraint("start posture", q0[fixed], start[fixed], start[fixed]))
-        return out
+            return [0, 1, 2, 4, 5] + list(range(N_BASE, self.nv))
+        if self.task.start == "given":
+            return list(range(self.nv))  # the end of the previous part of the motion
+        return [0, 1]  # the pelvis starts above the origin; the posture is predicted
 
     def _aim_constraints(self) -> list[Constraint]:
         cfg = self.config
@@ -819,8 +822,24 @@ class PredictiveProblem:
         base_hi = np.array([5.0, 5.0, 2.0, 2 * np.pi, 1.45, 1.3])
         lo = np.concatenate([base_lo, joint_lo])
         hi = np.concatenate([base_hi, joint_hi])
-        lbx = [np.repeat(lo, nc)]  # control is (nc, nv), vec() stacks columns
-        ubx = [np.repeat(hi, nc)]
+        control_lo, control_hi = np.tile(lo, (nc, 1)), np.tile(hi, (nc, 1))
+        # The static start and end make the first three control points equal (c0 = c1 = c2,
+        # the start rows of b1 and b2) and the last three: a box bound on all three is one
+        # bound three times wherever the motion starts or ends on a joint limit (the standing
+        # knees and elbows at 0), dependent active constraints whose multipliers then grow
+        # without bound and stall the interior point method near the solution. So only c0 and
+        # the last control point keep their bounds, and c0 none where the start posture fixes
+        # it (its row keeps it in range).
+        grid = self.grid
+        first = np.flatnonzero(np.abs(np.vstack([grid.b1[0], grid.b2[0]])).sum(0) > 1e-9)
+        last = np.flatnonzero(np.abs(np.vstack([grid.b1[-1], grid.b2[-1]])).sum(0) > 1e-9)
+        equal = [c for c in (*first, *last) if c not in (0, nc - 1)]
+        control_lo[equal] = -np.inf
+        control_hi[equal] = np.inf
+        control_lo[0, self._start_dofs()] = -np.inf
+        control_hi[0, self._start_dofs()] = np.inf
+        lbx = [control_lo.T.ravel()]  # control is (nc, nv), vec() stacks columns
+        ubx = [control_hi.T.ravel()]
         w_lo = np.full((6 * n_areas, n_nodes), -np.inf)
         w_hi = np.full((6 * n_areas, n_nodes), np.inf)
         for a in range(n_areas):

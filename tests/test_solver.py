@@ -304,3 +304,37 @@ def test_a_toe_on_its_sole_is_held_by_a_row_that_moves_with_the_toe_joint(human)
         rate = (rows_at(1e-4) - rows_at(-1e-4)) / 2e-4
         assert np.all(np.abs(rate) > 0.5), rate
 
+
+def test_a_start_on_joint_limits_leaves_the_active_rows_independent(human):
+    """The standing knees and elbows sit on their joint limits (0). The static start and the
+    start posture fix the first control points of those joints; bounds on them too would be
+    dependent active constraints (multipliers growing without bound: the kneel solve
+    stalled so). At rest in the standing posture on the task's grid, the start rows, the static
+    end rows and the active box bounds together have full row rank."""
+    import casadi as ca
+
+    from predyn.envs.tasks import get_task
+    from predyn.optim.dynamics import coordinates_from_qpos
+    from predyn.optim.problem import PredictiveProblem
+
+    kneel = get_task("kneel")
+    problem = PredictiveProblem(human, kneel, np.array(kneel.default_target), SolverConfig())
+    q = coordinates_from_qpos(human.standing_qpos(), problem.base)
+    nc = problem.grid.n_control
+    joint_lo = problem.lbx[nc - 1 : nc * len(q) : nc]  # the last control points keep bounds
+    assert np.count_nonzero(np.isclose(q, joint_lo)) >= 4  # knees and elbows at least
+    control = np.repeat(q[None, :], nc, axis=0)
+    n_wrench = 6 * len(problem.area_names) * problem.grid.n_nodes
+    x = problem.pack(control, np.zeros((6 * len(problem.area_names), problem.grid.n_nodes)))
+    labels = ("start posture", "static start", "static end")
+    g = ca.vertcat(*[c.g for c in problem.constraints if c.label in labels])
+    jac_fn = ca.Function("j", [problem.x, problem.p], [ca.jacobian(g, problem.x)])
+    jac = np.asarray(ca.DM(jac_fn(x, problem.target)))
+    at_bound = np.flatnonzero(
+        (np.abs(x - problem.lbx) < 1e-12) | (np.abs(x - problem.ubx) < 1e-12)
+    )
+    at_bound = at_bound[at_bound < len(x) - n_wrench]  # control points (wrench rows aside)
+    assert len(at_bound) > 0
+    active = np.vstack([jac, np.eye(len(x))[at_bound]])
+    singular = np.linalg.svd(active, compute_uv=False)
+    assert singular[-1] > 1e-8 * singular[0], (len(at_bound), singular[-3:])
