@@ -44,7 +44,8 @@ SAMPLES = "samples"
 PARTIAL_SUFFIX = ".partial"
 MANIFEST_SCHEMA = 1
 SOLVED_TASKS = ("aim", "kneel")
-"""Tasks the solver can predict (prone has no solver yet)."""
+"""Tasks a dataset can be built for. Prone is solved as a chain of three problems (about a
+quarter of an hour a target, ``predict_chain``), not by one problem per sample."""
 SOLVER_OPTIONS = ("n_nodes", "n_control", "max_iter", "azimuth_deg", "mu")
 """Fields of :class:`predyn.optim.problem.SolverConfig` a dataset may set."""
 
@@ -407,7 +408,8 @@ def build_dataset(
     """
     if task not in SOLVED_TASKS:
         raise InvalidDataset(
-            f"task: {task!r} has no solver; datasets can be built for {', '.join(SOLVED_TASKS)}"
+            f"task: {task!r} is solved as a chain, not per sample; datasets can be built for "
+            f"{', '.join(SOLVED_TASKS)}"
         )
     options = dict(solver_options or {})
     unknown = sorted(set(options) - set(SOLVER_OPTIONS))

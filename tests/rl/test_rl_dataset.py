@@ -48,9 +48,9 @@ def test_bad_plans_are_refused(kwargs, words):
         plan_samples((8, -2, 1.2), (12, 2, 1.6), **kwargs)
 
 
-def test_tasks_without_solver_and_bad_options_are_refused(tmp_path):
+def test_tasks_without_datasets_and_bad_options_are_refused(tmp_path):
     plan = plan_samples((10, 0, 1.4), (10, 0, 1.4), grid=(1, 1, 1))
-    with pytest.raises(InvalidDataset, match="prone.*no solver"):
+    with pytest.raises(InvalidDataset, match="prone.*chain.*aim, kneel"):
         build_dataset(tmp_path, "prone", plan)
     with pytest.raises(InvalidDataset, match="tol.*allowed: n_nodes"):
         build_dataset(tmp_path, "aim", plan, {"tol": 1e-3})
