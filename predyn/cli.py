@@ -346,10 +346,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--solve-task",
-        choices=("aim", "kneel"),
-        default="aim",
-        help="the motion the demo predicts (default: aim while standing, a few minutes; "
-        "kneel: kneel then aim, whose cold solve does not converge at present)",
+        choices=("kneel", "aim"),
+        default="kneel",
+        help="the motion the demo predicts (default: kneel then aim, about four minutes; aim: "
+        "aim while standing, about one minute)",
     )
     p.set_defaults(func=_cmd_demo)
     add_rl_subcommands(sub)
