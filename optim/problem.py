@@ -133,7 +133,9 @@ class SolverConfig:
     constraint_tol: float = 1e-6
     """Largest constraint violation of a solution (IPOPT's ``constr_viol_tol``)."""
     hessian: Literal["exact", "limited-memory"] = "exact"
-    mu_strategy: Literal["monotone", "adaptive"] = "monotone"
+    mu_strategy: Literal["monotone", "adaptive"] | None = None
+    """IPOPT's rule for the barrier parameter; ``None`` takes the task's
+    (:attr:`~predyn.envs.tasks.spec.TaskSpec.mu_strategy`)."""
     print_level: int = 0
     """IPOPT's print level: 0 silent, 5 one line per iteration."""
     eye_on_line_m: float = 0.005

@@ -56,7 +56,7 @@ def _ipopt_options(problem: PredictiveProblem, warm: bool) -> dict[str, Any]:
         "ipopt.acceptable_constr_viol_tol": cfg.constraint_tol,
         "ipopt.print_level": cfg.print_level,
         "ipopt.hessian_approximation": cfg.hessian,
-        "ipopt.mu_strategy": cfg.mu_strategy,
+        "ipopt.mu_strategy": cfg.mu_strategy or problem.task.mu_strategy,
         "ipopt.linear_solver": "mumps",
         "ipopt.sb": "yes",
         "print_time": False,

@@ -33,5 +33,6 @@ KNEEL = TaskSpec(
     collisions=AIMING_COLLISIONS,
     default_target=(10.0, 0.0, 0.95),
     n_control=15,
+    mu_strategy="adaptive",
     n_nodes=15,
 )

@@ -9,6 +9,7 @@ does not move and its normal points up for as long as it stays in contact (seed 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,6 +91,12 @@ class TaskSpec:
     its front (the Z-Y-X angles are singular at a pitch of 90 deg)."""
     n_control: int = 8
     n_nodes: int = 16
+    mu_strategy: Literal["monotone", "adaptive"] = "monotone"
+    """IPOPT's rule for the barrier parameter of this task's problems (the solver config may
+    override it). Kneeling takes ``adaptive``: measured, its motion then ends Solve_Succeeded
+    at a lower objective (3.48 against 3.86 after 385 against 261 iterations) and its final
+    posture reaches the deep kneel (objective 2.374 against 2.660, right knee at 130 against
+    68 deg); the monotone rule is what the other tasks were measured with."""
 
     def final_posture(self) -> TaskSpec:
         """The task reduced to its final posture: the last phase's contacts, held still.
