@@ -348,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--solve-task",
         choices=("kneel", "aim"),
         default="kneel",
-        help="the motion the demo predicts (default: kneel then aim, about four minutes; aim: "
+        help="the motion the demo predicts (default: kneel then aim, about five minutes; aim: "
         "aim while standing, about one minute)",
     )
     p.set_defaults(func=_cmd_demo)
