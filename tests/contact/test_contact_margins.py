@@ -189,27 +189,12 @@ def test_infeasible_lines_are_nan_as_in_linprog():
     assert seen_nan > 0
 
 
-def _counting_pool(monkeypatch):
-    """Count the facets the slow path adds, split by whether the pool already held them."""
-    margins = importlib.import_module("predyn.envs.contact.margins")
-    counts = {"new": 0, "known": 0}
-    add = margins._MarginLP._add_facet
-
-    def counted(self, k, basis, binv):
-        key = tuple(sorted(basis[:5].tolist()))
-        counts["known" if key in self.facet_keys else "new"] += 1
-        return add(self, k, basis, binv)
-
-    monkeypatch.setattr(margins._MarginLP, "_add_facet", counted)
-    monkeypatch.setattr(margins, "_CACHE", OrderedDict())
-    monkeypatch.setattr(margins, "_LAST", [None])
-    return margins, counts
-
-
 def test_the_facet_pool_carries_over_when_the_areas_move(monkeypatch):
     """Moved areas (same shapes) keep every stored facet that stays one of the new cone, not
     only the ten LPs' last optimal ones, and the margins still equal linprog's."""
-    margins, _ = _counting_pool(monkeypatch)
+    margins = importlib.import_module("predyn.envs.contact.margins")
+    monkeypatch.setattr(margins, "_CACHE", OrderedDict())  # a pool of this test's own
+    monkeypatch.setattr(margins, "_LAST", [None])
     rng = np.random.default_rng(4)
     about = np.array([0.25, 0.0, 0.0])
     base = np.array([20.0, -15.0, -700.0, 10.0, -25.0, 4.0])
