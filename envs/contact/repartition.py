@@ -188,6 +188,8 @@ class _Structure:
         self.a_csc, self.a_flat = _csc_with_pattern(dense, mask)
         self.lower = np.zeros(m)
         self.upper = np.full(m, np.inf)
+        self.daqp_sense = np.zeros(m, dtype=np.int32)  # DAQP's row types: balance rows equal
+        self.daqp_sense[:6] = _DAQP_EQUALITY
         self.weights = self._wrench_weights()  # (nx,) diagonal of the wrench-norm term
         self.weight_sum = float(np.sum(self.weights))
         self.p_mask = self._hessian_mask()
@@ -906,13 +908,8 @@ class _ActiveSetMap:
     def solve(self, rhs: np.ndarray) -> np.ndarray | None:
         """The exact QP solution for ``rhs`` (6,) if this active set is optimal there."""
         x = self.solution[:, :6] @ rhs + self.solution[:, 6]
-        if float((self.area_rows @ x).min()) < -self.TOLERANCE:
-            return None
-        if len(self.active):
-            nu = self.multipliers[:, :6] @ rhs + self.multipliers[:, 6]
-            if np.max(nu[6:]) > self.TOLERANCE * (1.0 + float(np.max(np.abs(nu)))):
-                return None
-        return x
+        nu = self.multipliers[:, :6] @ rhs + self.multipliers[:, 6]
+        return x if _kkt_signs_hold(self.area_rows @ x, nu) else None
 
 
 class _RangeSpace:
@@ -1128,13 +1125,21 @@ def _kkt_point(
     scale = 1.0 + max(1.0, float(np.abs(b).max()))
     if not float(np.abs(kkt @ sol - b).max()) <= 1e-9 * scale:  # also catches NaN
         return None
-    x, nu = sol[:nx], sol[nx:]
+    x = sol[:nx]
+    return x if _kkt_signs_hold(a[6:] @ x, sol[nx:]) else None
+
+
+def _kkt_signs_hold(area_values: np.ndarray, nu: np.ndarray) -> bool:
+    """The inequality half of the KKT test, at :attr:`_ActiveSetMap.TOLERANCE`.
+
+    Every area row ``>= 0`` at the point (``area_values``, (k,)) and no area row's multiplier
+    positive (``nu``: the balance rows' six first, then the active rows' or every row's, zero
+    where inactive).
+    """
     tol = _ActiveSetMap.TOLERANCE
-    if float((a[6:] @ x).min()) < -tol:
-        return None
-    if len(active) and float(nu[6:].max()) > tol * (1.0 + float(np.abs(nu).max())):
-        return None
-    return x
+    if not float(area_values.min()) >= -tol:  # also catches NaN
+        return False
+    return len(nu) == 6 or float(nu[6:].max()) <= tol * (1.0 + float(np.abs(nu).max()))
 
 
 def _dual_active_set(
@@ -1148,7 +1153,7 @@ def _dual_active_set(
     when the method stopped on a row it could not add, the sign of an infeasible balance).
     """
     if USE_DAQP and _daqp is not None:
-        flag, solution = _daqp_solve(struct.p_dense, struct.q, struct.a_dense, rhs)
+        flag, solution = _daqp_solve(struct, struct.p_dense, struct.q, struct.a_dense)
         if flag == _DAQP_INFEASIBLE:
             struct.reached = _NO_ROWS
             return None, None  # most likely infeasible: the caller tries to prove it
@@ -1196,9 +1201,13 @@ def _dual_active_set(
 
 
 def _daqp_solve(
-    p: np.ndarray, q: np.ndarray, a: np.ndarray, rhs: np.ndarray
+    struct: _Structure, p: np.ndarray, q: np.ndarray, a: np.ndarray
 ) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
     """``min 1/2 x^T P x + q^T x``, ``a[:6] x = rhs``, ``a[6:] x >= 0`` by DAQP, certified.
+
+    The rows' bounds are the structure's (``rhs = struct.lower[:6] = struct.upper[:6]``, the
+    area rows in ``[0, inf)``), as HiGHS and OSQP get them; the main and least-violation QPs
+    share them.
 
     Returns DAQP's exit flag and, when its answer passes the KKT test of
     :func:`_kkt_point` (same tolerances), the optimum ``x``, its active area rows (indices
@@ -1206,28 +1215,22 @@ def _daqp_solve(
     ``P x + q + A^T nu = 0``; None otherwise. An infeasibility DAQP
     reports is for the caller to prove (or HiGHS to refute).
     """
-    m = a.shape[0]
-    upper = np.full(m, np.inf)
-    lower = np.zeros(m)
-    upper[:6] = rhs
-    lower[:6] = rhs
-    sense = np.zeros(m, dtype=np.int32)
-    sense[:6] = _DAQP_EQUALITY
-    x, _, flag, info = _daqp.solve(p, q, a, upper, lower, sense, primal_tol=DAQP_PRIMAL_TOLERANCE)
+    rhs = struct.lower[:6]
+    x, _, flag, info = _daqp.solve(
+        p, q, a, struct.upper, struct.lower, struct.daqp_sense, primal_tol=DAQP_PRIMAL_TOLERANCE
+    )
     if flag != _DAQP_OPTIMAL:
         return flag, None
     nu = info["lam"]  # P x + q + A^T nu = 0, nu <= 0 on active area rows (as in the maps)
     active = np.flatnonzero(nu[6:] != 0.0)
     rows = a @ x
-    tol = _ActiveSetMap.TOLERANCE
     scale = 1.0 + max(1.0, float(np.abs(q).max()), float(np.abs(rhs).max()))
     stationarity = p @ x + q + a.T @ nu
     if not (
         float(np.abs(stationarity).max()) <= 1e-9 * scale  # also catches NaN
         and float(np.abs(rows[:6] - rhs).max()) <= 1e-9 * scale
-        and float(rows[6:].min()) >= -tol
         and (not len(active) or float(np.abs(rows[6:][active]).max()) <= 1e-9 * scale)
-        and float(nu[6:].max()) <= tol * (1.0 + float(np.abs(nu).max()))
+        and _kkt_signs_hold(rows[6:], nu)
     ):
         return flag, None
     return flag, (x, active, nu)
@@ -1355,7 +1358,7 @@ def _least_violation_exact(
     q = np.zeros(struct.nx + 6)
     rhs = struct.lower[:6]
     if USE_DAQP and _daqp is not None:
-        _, solution = _daqp_solve(p_dense, q, a_full, rhs)
+        _, solution = _daqp_solve(struct, p_dense, q, a_full)
         if solution is not None:
             point, struct.slack_active, nu = solution
             return point, nu[:6]
