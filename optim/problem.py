@@ -586,13 +586,11 @@ class PredictiveProblem:
         IPOPT's duals grow without bound. (Likewise the rows bounding a cosine have no upper
         bound of 1: at 1 their gradient vanishes.)
         """
-        held = self.ground_site_areas()
+        held = {name: set(areas) for name, areas in self.ground_site_areas().items()}
         heights = []
         for k in range(int(self._start_fixed), self.grid.n_nodes):
             down = {self.area_names[a] for a in np.flatnonzero(self.active[k])}
-            heights += [
-                self.poses[k][name][0][2] for name in GROUND_SITES if not down & set(held[name])
-            ]
+            heights += [self.poses[k][name][0][2] for name in GROUND_SITES if not down & held[name]]
         g = ca.vertcat(*heights)
         return [
             Constraint(
@@ -841,8 +839,9 @@ class PredictiveProblem:
         equal = [c for c in (*first, *last) if c not in (0, nc - 1)]
         control_lo[equal] = -np.inf
         control_hi[equal] = np.inf
-        control_lo[0, self._start_dofs()] = -np.inf
-        control_hi[0, self._start_dofs()] = np.inf
+        fixed = self._start_dofs()
+        control_lo[0, fixed] = -np.inf
+        control_hi[0, fixed] = np.inf
         lbx = [control_lo.T.ravel()]  # control is (nc, nv), vec() stacks columns
         ubx = [control_hi.T.ravel()]
         w_lo = np.full((6 * n_areas, n_nodes), -np.inf)
