@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,7 +28,7 @@ from predyn.optim.dynamics import qpos_from_coordinates
 from predyn.optim.export import ContactFigures, contact_figures, join_figures
 from predyn.optim.problem import PredictiveProblem, SolverConfig
 from predyn.optim.report import build_report, chain_report, write_chain_outputs, write_outputs
-from predyn.optim.solve import Solution, join_solutions, solve
+from predyn.optim.solve import Solution, build_solver, join_solutions, solve
 
 MIN_TARGET_DISTANCE_M = 1.5
 MAX_TARGET_DISTANCE_M = 1000.0
@@ -103,11 +103,18 @@ def predict(
     out: Path | None = None,
     progress: Callable[[str], object] = lambda _: None,
     warm: Prediction | None = None,
+    solvers: MutableMapping[tuple[str, ...], Any] | None = None,
 ) -> Prediction:
     """Solve ``task_name`` for ``human`` aiming at ``target``; write outputs into ``out``.
 
     With ``warm``, the solve starts from that prediction's solution and multipliers (a
     neighbouring target, say) instead of an inverse-kinematics guess.
+
+    ``solvers`` keeps built IPOPT solvers (:func:`solver_key`) from one call to the next:
+    the target is a parameter of the solver, so the one built for a task, avatar, rifle,
+    configuration and kind of start serves every target, and building it (its exact
+    derivatives) takes most of a warm solve's time. A solver missing from it is built and
+    added.
     """
     if task_name in CHAINS:
         return predict_chain(task_name, human, target, config, out, progress)
@@ -134,8 +141,16 @@ def predict(
         if task.start == "standing":
             final_qpos = _final_posture(human, task, target_v, config, final_qpos, progress)
         x0, warm_solution = problem.initial_guess(final_qpos), None
+    solver = None
+    if solvers is not None:
+        key = solver_key(problem, warm_solution is not None)
+        solver = solvers.get(key)
+        if solver is None:
+            solver = solvers[key] = build_solver(problem, warm_solution is not None)
+        else:
+            progress("  the solver built for an earlier target serves this one")
     progress("solving with IPOPT")
-    solution = solve(problem, x0, warm_solution)
+    solution = solve(problem, x0, warm_solution, solver)
     progress(
         f"  {solution.status} after {solution.iterations} iterations, "
         f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
@@ -147,6 +162,23 @@ def predict(
         progress(f"writing results to {out}")
         paths = write_outputs(problem, solution, figures, report, out)
     return Prediction(problem, solution, figures, report, paths)
+
+
+def solver_key(problem: PredictiveProblem, warm: bool) -> tuple[str, ...]:
+    """What a built solver of ``problem`` depends on: all of the problem but its target.
+
+    The task, avatar, rifle and configuration (as their values), the start posture, and
+    whether the solver warm starts (IPOPT's options differ).
+    """
+    start = "task" if problem.start_qpos is None else problem.start_qpos.tobytes().hex()
+    return (
+        repr(problem.task),
+        repr(problem.human.avatar),
+        repr(problem.human.rifle),
+        repr(problem.config),
+        start,
+        "warm" if warm else "cold",
+    )
 
 
 def solve_final_posture(

@@ -152,6 +152,13 @@ def _solution_from_bytes(data: bytes) -> Any:
     return Solution(**values)
 
 
+SOLVER_CACHE_SIZE = 4
+"""Built solvers kept per process (a cold and a warm one per task, avatar and options)."""
+_SOLVERS: dict[tuple[str, ...], Any] = {}
+"""Solvers built in this process (here, or in a Ray worker, which runs task after task), kept
+for the next samples of the same task, avatar and options: only the target differs."""
+
+
 def solve_sample(
     task: str,
     target: tuple[float, float, float],
@@ -187,7 +194,10 @@ def solve_sample(
             None,
             progress=progress,
             warm=warm_start,
+            solvers=_SOLVERS,
         )
+        while len(_SOLVERS) > SOLVER_CACHE_SIZE:
+            _SOLVERS.pop(next(iter(_SOLVERS)))  # the oldest
     except UnreachableTarget as err:
         return {"status": "unreachable", "error": str(err)}
     report = dict(prediction.report)
@@ -295,9 +305,7 @@ def _manifest(
 def _same_plan(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """The keys in which an existing manifest's plan differs from this one."""
     differences = [k for k in ("task", "solver") if old.get(k) != new[k]]
-    old_samples = [
-        (s["id"], tuple(s["target"]), s["avatar"]) for s in old.get("samples", [])
-    ]
+    old_samples = [(s["id"], tuple(s["target"]), s["avatar"]) for s in old.get("samples", [])]
     new_samples = [(s["id"], tuple(s["target"]), s["avatar"]) for s in new["samples"]]
     if old_samples != new_samples:
         differences.append("samples")

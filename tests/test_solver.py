@@ -86,6 +86,34 @@ def test_warm_start_from_a_neighbouring_target(human, aim):
 
 
 @pytest.mark.slow
+def test_a_solver_kept_from_one_target_solves_another_as_a_fresh_one(human, aim):
+    """The target is the built solver's parameter: kept for a second target (as datasets do),
+    it gives exactly what a solver built for that target gives."""
+    solvers: dict[tuple[str, ...], object] = {}
+    base = np.array(AIM.default_target)
+    predict("aim", human, base + [0.0, 0.5, 0.1], SolverConfig(**COARSE), warm=aim, solvers=solvers)
+    assert len(solvers) == 1
+    lines: list[str] = []
+    other = base + [0.0, -0.6, -0.1]
+    kept = predict(
+        "aim",
+        human,
+        other,
+        SolverConfig(**COARSE),
+        progress=lines.append,
+        warm=aim,
+        solvers=solvers,
+    )
+    assert len(solvers) == 1 and any("serves this one" in line for line in lines)
+    fresh = predict("aim", human, other, SolverConfig(**COARSE), warm=aim)
+    assert kept.solution.success and kept.solution.iterations == fresh.solution.iterations
+    np.testing.assert_allclose(kept.solution.x, fresh.solution.x, rtol=0, atol=1e-10)
+    # Another configuration is another solver.
+    predict("aim", human, other, SolverConfig(**COARSE, tol=1e-7), warm=aim, solvers=solvers)
+    assert len(solvers) == 2
+
+
+@pytest.mark.slow
 def test_fixing_the_azimuth_away_from_the_optimum_costs_more(human, aim):
     """Seed figs. 5.7-5.8: forcing the left foot off its natural angle raises the objective."""
     free = aim.report["npoa_angle_deg"]
@@ -330,9 +358,7 @@ def test_a_start_on_joint_limits_leaves_the_active_rows_independent(human):
     g = ca.vertcat(*[c.g for c in problem.constraints if c.label in labels])
     jac_fn = ca.Function("j", [problem.x, problem.p], [ca.jacobian(g, problem.x)])
     jac = np.asarray(ca.DM(jac_fn(x, problem.target)))
-    at_bound = np.flatnonzero(
-        (np.abs(x - problem.lbx) < 1e-12) | (np.abs(x - problem.ubx) < 1e-12)
-    )
+    at_bound = np.flatnonzero((np.abs(x - problem.lbx) < 1e-12) | (np.abs(x - problem.ubx) < 1e-12))
     at_bound = at_bound[at_bound < len(x) - n_wrench]  # control points (wrench rows aside)
     assert len(at_bound) > 0
     active = np.vstack([jac, np.eye(len(x))[at_bound]])
