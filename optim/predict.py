@@ -273,6 +273,9 @@ def predict_chain(
         if i < len(guesses):
             other, other_solution = guesses[i]
             x0 = problem.pack(*other.unpack(other_solution.x))
+            if problem.config.contact == "zmp" and other.config.contact != "zmp":
+                # Its motion with the ZMP method's wrenches: a point of the ZMP rows.
+                x0 = problem.zmp_guess(x0)
         else:
             final_qpos = chain_guess(human, task, target_v, start_qpos)
             waypoints: dict[int, NDArray[np.float64]] = {}

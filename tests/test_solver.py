@@ -12,7 +12,7 @@ from predyn.envs.reference import load_reference
 from predyn.envs.tasks import AIM
 from predyn.optim.dynamics import N_BASE
 from predyn.optim.predict import UnreachableTarget, check_target, predict
-from predyn.optim.problem import SolverConfig
+from predyn.optim.problem import PredictiveProblem, SolverConfig
 
 COARSE = {"n_nodes": 5, "n_control": 4, "max_iter": 1500}
 
@@ -216,6 +216,28 @@ def test_zmp_method_is_the_uniform_partition_and_breaks_ncm(human, aim):
         assert not (any(feasible[:2]) and any(feasible[2:]))  # left foot areas, right foot areas
     assert zmp.figures.ncm_violation_max > 1e-3 * zmp.problem.weight  # NCM method: 0
     assert aim.figures.ncm_violation_max < 1e-6 * aim.problem.weight
+
+
+@pytest.mark.slow
+def test_an_ncm_motion_with_the_zmp_partition_meets_the_zmp_rows(human, aim):
+    """The ZMP method's start from an NCM solve: the same motion, the uniform partition of its
+    ground reaction and weights placing its ZMP meet the ZMP problem's own rows (the NCM
+    wrenches' ZMP lies in the support polygon, so such a point exists)."""
+    from predyn.optim.solve import constraint_violation
+
+    zmp = PredictiveProblem(human, AIM, aim.problem.target, SolverConfig(**COARSE, contact="zmp"))
+    plain = zmp.pack(*aim.problem.unpack(aim.solution.x))
+    guess = zmp.zmp_guess(plain)
+    before, after = constraint_violation(zmp, plain), constraint_violation(zmp, guess)
+    zmp_rows = [
+        k for k in after if k.startswith(("ZMP in", "uniform partition", "ground reaction"))
+    ]
+    assert len(zmp_rows) == 3 * len(aim.solution.times)
+    assert max(before[k] for k in zmp_rows) > 1e-2  # NCM wrenches, uniform weights
+    assert max(after[k] for k in zmp_rows) < 1e-8
+    # The motion and its total reaction are kept: base equilibrium holds as before.
+    assert max(v for k, v in after.items() if k.startswith("base equilibrium")) < 1e-8
+    np.testing.assert_array_equal(zmp.unpack(guess)[0], zmp.unpack(plain)[0])
 
 
 @pytest.mark.slow
