@@ -218,7 +218,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self._episode: list[dict[str, Any]] = []
         self._episode_index = 0
         self._last_contact: ContactStep | None = None
-        self._fixed_areas: dict[int, ContactArea] = {}
+        # Areas on the ground by index, with their centre and heading as floats.
+        self._fixed_areas: dict[int, tuple[ContactArea, tuple[float, ...]]] = {}
         # The active areas of the last step, and what is derived from them alone (the point
         # of the margins, the support polygon): recomputed only when an area changes. The
         # tuple holds the areas, so their identities cannot be reused by new objects.
@@ -555,7 +556,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         task's rectangle placed at the site (:meth:`ContactArea.placed`).
         """
         d = self.data
-        kept: dict[int, ContactArea] = {}
+        kept: dict[int, tuple[ContactArea, tuple[float, ...]]] = {}
+        changed = False
         for i in np.flatnonzero(active).tolist():
             s = int(self.area_sites[i])
             frame = d.site_xmat[s].tolist()  # row-major 3 x 3: frame[:, 0] is (0, 3, 6)
@@ -565,21 +567,22 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             norm = math.sqrt(ax * ax + ay * ay)
             ax, ay = ax / norm, ay / norm
             cx, cy, cz = d.site_xpos[s].tolist()
-            area = self._fixed_areas.get(i)
-            if area is not None:
-                ox, oy, oz = area.center.tolist()
-                e1x, e1y = float(area.e1[0]), float(area.e1[1])
+            fixed = self._fixed_areas.get(i)
+            if fixed is not None:
+                ox, oy, oz, e1x, e1y = fixed[1]  # the area's centre and heading, as floats
                 moved = (ox - cx) ** 2 + (oy - cy) ** 2 + (oz - cz) ** 2 > AREA_DRIFT_M**2
                 if moved or e1x * ax + e1y * ay < AREA_TURN_COS:
-                    area = None
-            if area is None:
+                    fixed = None
+            if fixed is None:
                 area = self._area_shapes[i].placed((cx, cy, cz), (ax, ay, 0.0), (0.0, 0.0, 1.0))
-            kept[i] = area
+                e1 = area.e1.tolist()
+                fixed = (area, (*area.center.tolist(), e1[0], e1[1]))
+                changed = True
+            kept[i] = fixed
+        changed = changed or kept.keys() != self._fixed_areas.keys()
         self._fixed_areas = kept
-        areas = list(kept.values())
-        self._areas_changed = len(areas) != len(self._active_areas) or any(
-            a is not b for a, b in zip(areas, self._active_areas, strict=True)
-        )
+        areas = [fixed[0] for fixed in kept.values()]
+        self._areas_changed = changed
         if self._areas_changed:
             self._active_areas = tuple(areas)
             centers = [a.center.tolist() for a in areas]

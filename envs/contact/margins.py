@@ -158,7 +158,7 @@ class _MarginLP:
         self.ext = np.zeros((6, n_rays + 10))
         self.rays = self.ext[:, :n_rays]  # (6, N) view
         self.last_areas: tuple[ContactArea, ...] = ()
-        self.last_arm = np.full(3, np.nan)
+        self.last_arm: list[float] = [math.nan] * 3  # NaN: equal to no arm
         self.comps = np.array([comp for _, comp in MARGIN_COMPONENTS for _ in (0, 1)])
         self.costs = np.tile([-1.0, 1.0], 5)  # minimise cost * delta
         self.units = np.where(self.comps < 3, 1.0, self.length)
@@ -194,7 +194,8 @@ class _MarginLP:
             a is b for a, b in zip(areas, self.last_areas, strict=True)
         )
         arm = (about - self.ref) / self.length
-        if same_areas and np.array_equal(arm, self.last_arm):
+        arm_list = arm.tolist()
+        if same_areas and arm_list == self.last_arm:
             return
         if not same_areas:
             balance = np.zeros((6, 6 * self.n))
@@ -209,7 +210,7 @@ class _MarginLP:
         perturbation = np.eye(6)
         perturbation[3:, :3] = _perturbation_moments(arm)
         self.ext[:, self.n_rays :] = perturbation[:, self.comps]
-        self.last_arm = arm
+        self.last_arm = arm_list
         self.loaded = False
         # Same shapes, new matrix: restart the pool from the facets whose rays still span a
         # facet of the new cone (their bases stay dual feasible), the most recently used

@@ -202,6 +202,8 @@ class _Structure:
         self.ref_list: list[float] = self.ref.tolist()
         self.balance = self.a_dense[:6]  # (6, nx) view: scaled balance rows
         self.rotations_t = np.zeros((self.n, 3, 3))  # R_i^T, so that v @ R^T = R v
+        # blockdiag(R_i^T, L R_i^T): the effort objective's G^T = effort_left @ J (see there).
+        self.effort_left = np.zeros((nx, nx))
         self.solver: _Solver | None = None
         self.slack_solver: _Solver | None = None
         self.qp: _HighsQP | None = None
@@ -253,6 +255,10 @@ class _Structure:
             self.rotations[i] = area.rotation
             self.centers[i] = area.center
             self.rotations_t[i] = area.rotation.T
+            blk = slice(6 * i, 6 * i + 3)
+            self.effort_left[blk, blk] = area.rotation.T
+            mom = slice(6 * i + 3, 6 * i + 6)
+            self.effort_left[mom, mom] = self.length * area.rotation.T
         fill_balance(self.a_dense[:6], areas, self.ref, self.length)
         self.horizontal = all(abs(float(a.e3[2]) - 1.0) <= 1e-12 for a in areas)
         start = 0
@@ -338,13 +344,12 @@ def _objective_terms(
         return True
     assert tau_free is not None and jacobians is not None
     # G = [J_i^T T_i D] (nv, 6n), T_i = blockdiag(R_i, R_i), D = diag(1,1,1,L,L,L); built as
-    # its transpose: rows (i, linear / angular, axis of R_i).
-    n = struct.n
-    gt = np.matmul(struct.rotations_t[:, None], jacobians.reshape(n, 2, 3, -1))  # (n, 2, 3, nv)
-    gt[:, 1] *= struct.length
-    gt = gt.reshape(struct.nx, -1)  # (6n, nv)
+    # its transpose, rows (i, linear / angular, axis of R_i): one product with the
+    # block-diagonal D T^T of the areas.
+    gt = struct.effort_left @ jacobians.reshape(struct.nx, -1)  # (6n, nv)
     gtg = gt @ gt.T
-    reg = EFFORT_REGULARIZATION * max(float(np.trace(gtg)), 1e-12) / struct.weight_sum
+    flat = gt.ravel()
+    reg = EFFORT_REGULARIZATION * max(float(flat @ flat), 1e-12) / struct.weight_sum  # tr(G^T G)
     p[:] = gtg
     p.flat[:: struct.nx + 1] += reg * struct.weights
     np.multiply(gt @ tau_free, -1.0 / force_scale, out=struct.q)
