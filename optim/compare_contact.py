@@ -474,6 +474,44 @@ CHECK_NAMES = ("ncm", "friction", "torsion", "torsion_linear")
 """The constraint flags counted in the report (see :class:`WrenchChecks`)."""
 
 
+TORQUE_TOLERANCE_NM = 1e-6
+"""How far beyond its limit a joint torque may be and still count as within it, N m."""
+
+
+def torque_excess(comparison: ContactComparison, after: bool) -> dict[str, Any]:
+    """Joint torques beyond the model's limits, with the ZMP wrenches or after re-partition.
+
+    ``pairs``: (node, joint) pairs beyond a limit; ``nodes``: nodes with any; ``largest_nm``
+    and ``joint``: the largest excess and its joint (``None`` when there is none).
+    """
+    model = comparison.segments[0][0].human.mj_model
+    lower, upper = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    tau = (comparison.tau_after if after else comparison.tau_before)[:, N_BASE:]
+    excess = np.maximum(np.maximum(tau - upper, lower - tau), 0.0)
+    beyond = excess > TORQUE_TOLERANCE_NM
+    node, joint = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    return {
+        "pairs": int(beyond.sum()),
+        "nodes": int(beyond.any(axis=1).sum()),
+        "largest_nm": float(excess[node, joint]),
+        "joint": JOINT_NAMES[joint] if beyond.any() else None,
+    }
+
+
+def torque_sentence(comparison: ContactComparison) -> str:
+    """The report's sentence on the joint torques beyond the model's limits."""
+    parts = []
+    for label, after in (("with the ZMP method's wrenches", False), ("after", True)):
+        e = torque_excess(comparison, after)
+        worst = f", at most {e['largest_nm']:.3g} N m ({e['joint']})" if e["pairs"] else ""
+        parts.append(f"{e['pairs']} at {e['nodes']} nodes {label}{worst}")
+    return (
+        "Joint torques beyond the model's limits (the ZMP method is solved without them): "
+        + "; ".join(parts)
+        + "."
+    )
+
+
 def violation_counts(comparison: ContactComparison, checks: WrenchChecks) -> dict[str, int]:
     """How many wrenches on the ground break each constraint, and how many there are."""
     on = comparison.on_ground
@@ -558,6 +596,10 @@ def comparison_json(comparison: ContactComparison) -> dict[str, Any]:
         "effort_before": c.effort_before,
         "effort_after": c.effort_after,
         "effort_ratio": c.effort_ratio if np.isfinite(c.effort_ratio) else None,
+        "torques_beyond_limits": {
+            "before": torque_excess(c, after=False),
+            "after": torque_excess(c, after=True),
+        },
     }
 
 
@@ -675,7 +717,7 @@ def comparison_markdown(comparison: ContactComparison, plots: dict[str, Path]) -
             f"{counts['torsion']} | {counts['torsion_linear']} | {counts['any']} |"
         )
     infeasible = np.flatnonzero(~c.feasible)
-    out += ["", effort_sentence(c), ""]
+    out += ["", effort_sentence(c), "", torque_sentence(c), ""]
     if len(infeasible):
         out.append(
             f"No feasible re-partition exists at {len(infeasible)} node(s) "
@@ -819,10 +861,17 @@ def compare_task(
 ) -> ContactComparison:
     """Solve ``task_name`` with the ZMP method and compare its wrenches with the re-partition.
 
-    ``config`` (default :class:`SolverConfig`) is used with ``contact="zmp"``. With ``out``,
-    the solve's own outputs go to ``out / "zmp"`` and the comparison's to ``out``.
+    ``config`` (default :class:`SolverConfig`) is used with ``contact="zmp"`` and without
+    torque limits: the uniform partition fixes every area's wrench from the total reaction,
+    and the torques it needs can lie beyond the joints' strengths where the motion cannot
+    avoid them (going prone: at its fixed standing start, an ankle torque of -34 N m against
+    a limit of -30 N m), so with the limits no ZMP-method motion exists. The comparison
+    counts the torques beyond the limits before and after re-partitioning instead
+    (:func:`torque_excess`). With ``out``, the solve's own outputs go to ``out / "zmp"`` and
+    the comparison's to ``out``.
     """
-    config = replace(config or SolverConfig(), contact="zmp")
+    base = config or SolverConfig()
+    config = replace(base, contact="zmp", torque_limits=False)
     zmp_out = None if out is None else out / "zmp"
     if task_name in CHAINS:
         # The chained task's contact-rich part (prone: going prone, its two problems), solved
@@ -832,7 +881,7 @@ def compare_task(
             task_name,
             human,
             target,
-            replace(config, contact="ncm"),
+            replace(base, contact="ncm"),
             None,
             progress,
             n_parts=COMPARED_PARTS,
@@ -862,6 +911,7 @@ def compare_task(
         f"{int(np.sum(~comparison.feasible))} nodes without a feasible re-partition"
     )
     progress("  " + effort_sentence(comparison))
+    progress("  " + torque_sentence(comparison))
     if out is not None:
         paths = write_comparison(comparison, out)
         progress(f"  wrote {', '.join(p.name for p in paths.values())} to {out}")

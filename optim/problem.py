@@ -115,6 +115,11 @@ class SolverConfig:
     """``scale`` of eq. 5.11.1 (per joint, per second)."""
     collision_avoidance: bool = True
     """Keep the task's collision groups apart (appendix A) at every node."""
+    torque_limits: bool = True
+    """Keep every joint torque within the model's limits at every node. The ZMP method's
+    comparison with NCM (:mod:`~predyn.optim.compare_contact`) turns it off: the uniform
+    partition fixes every area's wrench, and its torques need not fit the joints' strengths
+    (at the standing start of going prone, an ankle torque of -34 N m against -30 N m)."""
     wrench_regularization: float = 1e-4
     """Weight of the squared scaled wrenches, making the partition unique."""
     n_nodes: int | None = None
@@ -333,9 +338,10 @@ class PredictiveProblem:
                     f"base equilibrium, node {k}", tau[:N_BASE] / scale, np.zeros(6), np.zeros(6)
                 )
             )
-            constraints.append(
-                Constraint(f"torque limits, node {k}", tau[N_BASE:], torque_lo, torque_hi)
-            )
+            if cfg.torque_limits:
+                constraints.append(
+                    Constraint(f"torque limits, node {k}", tau[N_BASE:], torque_lo, torque_hi)
+                )
             effort += grid.weights[k] * ca.sumsqr(tau[N_BASE:]) / self.torque_scale**2
             ratio = (q[N_BASE:] - ca.DM(mid)) / ca.DM(half)  # (4q - 2(u + l)) / (u - l) / 2
             discomfort += grid.weights[k] * cfg.discomfort_scale * ca.sum1((2 * ratio) ** k_exp)

@@ -20,6 +20,7 @@ from predyn.optim.compare_contact import (
     NotZMPMethod,
     compare_contact,
     compare_task,
+    torque_excess,
     torque_map,
     with_wrenches,
     write_comparison,
@@ -335,6 +336,35 @@ def test_written_files(compared):
     report = (out / "comparison.md").read_text()
     assert "tables 9.4-9.5" in report and "tables 9.9-9.10" in report
     assert f"{comparison.effort_ratio:.3g}" in report and "**" in report
+
+
+@pytest.mark.slow
+def test_the_zmp_solve_has_no_torque_limits_and_the_torques_beyond_them_are_counted(compared):
+    comparison, problem, _, out = compared
+    assert not problem.config.torque_limits
+    labels = [c.label for c in problem.constraints]
+    assert not any(label.startswith("torque limits") for label in labels)
+    assert any(label.startswith("base equilibrium") for label in labels)
+    lower, upper = problem.human.mj_model.actuator_ctrlrange.T
+    # Torques five times larger break some limits: counted as one by one.
+    scaled = comparison._replace(tau_before=5.0 * comparison.tau_before)
+    for c, after in ((comparison, False), (comparison, True), (scaled, False)):
+        tau = (c.tau_after if after else c.tau_before)[:, N_BASE:]
+        beyond = [
+            (k, j, max(tau[k, j] - upper[j], lower[j] - tau[k, j]))
+            for k in range(tau.shape[0])
+            for j in range(tau.shape[1])
+            if tau[k, j] > upper[j] + 1e-6 or tau[k, j] < lower[j] - 1e-6
+        ]
+        excess = torque_excess(c, after)
+        assert excess["pairs"] == len(beyond)
+        assert excess["nodes"] == len({k for k, _, _ in beyond})
+        if beyond:
+            assert excess["largest_nm"] == pytest.approx(max(e for _, _, e in beyond))
+    assert torque_excess(scaled, after=False)["pairs"] > 0
+    data = json.loads((out / "comparison.json").read_text())
+    assert data["torques_beyond_limits"]["after"] == torque_excess(comparison, after=True)
+    assert "beyond the model's limits" in (out / "comparison.md").read_text()
 
 
 @pytest.mark.slow
