@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
@@ -113,7 +113,7 @@ class ContactStep(NamedTuple):
     margins: FloatArray  # (10,) N and N m
     violation: float  # N, 0 when a feasible partition exists
     feasible: bool
-    areas: list[ContactArea]  # the active areas in the world
+    areas: tuple[ContactArea, ...]  # the active areas in the world
     objective: str  # re-partition objective used, or why none was
     about: FloatArray  # (3,) point of the margins and of ige_about
     ige_about: FloatArray  # (6,) IGE wrench about ``about``
@@ -129,7 +129,7 @@ _AREA_SHAPE_PROPERTIES = (
 """Shape-only properties of the task's areas, computed once per environment."""
 
 
-def _support_polygon(areas: list[ContactArea]) -> tuple[FloatArray, FloatArray]:
+def _support_polygon(areas: Sequence[ContactArea]) -> tuple[FloatArray, FloatArray]:
     """Outward unit normals and offsets of the edges of the areas' horizontal convex hull.
 
     Andrew's monotone chain over the areas' corners (x, y); ``normals @ p <= offsets`` inside.
@@ -546,7 +546,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
 
     # --------------------------------------------------------------------- contact work
-    def _contact_areas(self, active: NDArray[np.bool_]) -> list[ContactArea]:
+    def _contact_areas(self, active: NDArray[np.bool_]) -> tuple[ContactArea, ...]:
         """Touching areas as rectangles on horizontal planes through their sites (world).
 
         An area on the ground is fixed there (seed tables 4.1-4.3): it is built from its site
@@ -581,20 +581,21 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             kept[i] = fixed
         changed = changed or kept.keys() != self._fixed_areas.keys()
         self._fixed_areas = kept
-        areas = [fixed[0] for fixed in kept.values()]
         self._areas_changed = changed
         if self._areas_changed:
-            self._active_areas = tuple(areas)
+            areas = tuple(fixed[0] for fixed in kept.values())
+            self._active_areas = areas
             centers = [a.center.tolist() for a in areas]
             n = len(centers)
             self._margin_about = np.array([sum(c[j] for c in centers) / n for j in range(3)])
             self._hull = _support_polygon(areas)
             heights = [c[2] for c in centers]
             self._area_spread_m = max(heights) - min(heights)
-        return areas
+        # The same tuple while nothing changed: the contact solvers' caches see it at once.
+        return self._active_areas
 
     def _support_excess(
-        self, areas: list[ContactArea], ige_about: FloatArray, about: FloatArray
+        self, areas: tuple[ContactArea, ...], ige_about: FloatArray, about: FloatArray
     ) -> float:
         """How far the ZMP of the needed contact wrench lies outside the support polygon, m.
 
@@ -623,7 +624,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         scheduled: NDArray[np.bool_],
         touching: NDArray[np.bool_],
         active: NDArray[np.bool_],
-        areas: list[ContactArea],
+        areas: tuple[ContactArea, ...],
         about: FloatArray,
         ige_about: FloatArray,
         excess: float,
@@ -670,7 +671,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         active = scheduled & touching
         n_areas = len(self.area_names)
         wrenches = np.zeros((n_areas, 6))
-        areas: list[ContactArea] = []
+        areas: tuple[ContactArea, ...] = ()
         about = com
         ige_about = ige
         objective = "none"
@@ -909,7 +910,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             margins=np.full(10, -np.inf),
             violation=self.body_weight_n,
             feasible=False,
-            areas=[],
+            areas=(),
             objective="none",
             about=self.com_position.copy(),
             ige_about=np.zeros(6),

@@ -425,6 +425,16 @@ def _polygon_centroid(vertices: np.ndarray) -> np.ndarray:
     )
 
 
+def same_areas(areas: Sequence[ContactArea], last: Sequence[ContactArea]) -> bool:
+    """Whether ``areas`` are the very objects of ``last``, in order (caches key on identity).
+
+    A caller that passes the same tuple again is answered without looking at its items.
+    """
+    return areas is last or (
+        len(areas) == len(last) and all(a is b for a, b in zip(areas, last, strict=True))
+    )
+
+
 def shift_wrench(wrench: np.ndarray, from_point: np.ndarray, to_point: np.ndarray) -> np.ndarray:
     """Move a wrench ``[F; M]`` from one reference point to another (same frame), (6,).
 

@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from predyn.envs.contact.area import ContactArea
+from predyn.envs.contact.area import ContactArea, same_areas
 from predyn.envs.contact.constraints import area_rows, fill_balance, length_scale, scaled_rhs
 from predyn.envs.contact.highs import HIGHS, new_highs
 
@@ -190,14 +190,12 @@ class _MarginLP:
 
     def set_pose(self, areas: Sequence[ContactArea], about: np.ndarray) -> None:
         """Load the areas' poses and the perturbation point (no-op when both are unchanged)."""
-        same_areas = len(areas) == len(self.last_areas) and all(
-            a is b for a, b in zip(areas, self.last_areas, strict=True)
-        )
+        same = same_areas(areas, self.last_areas)
         arm = (about - self.ref) / self.length
         arm_list = arm.tolist()
-        if same_areas and arm_list == self.last_arm:
+        if same and arm_list == self.last_arm:
             return
-        if not same_areas:
+        if not same:
             balance = np.zeros((6, 6 * self.n))
             fill_balance(balance, areas, self.ref, self.length)
             start = 0
@@ -632,8 +630,7 @@ def margin_array(
         raise ValueError(f'backend must be "highs" or "linprog", got {backend!r}')
     lp = _LAST[0]
     if lp is None or not (
-        len(areas) == len(lp.last_areas)
-        and all(a is b for a, b in zip(areas, lp.last_areas, strict=True))
+        same_areas(areas, lp.last_areas)
     ):
         key = tuple(a.shape_key for a in areas)
         lp = _CACHE.get(key)

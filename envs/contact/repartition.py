@@ -62,7 +62,7 @@ import osqp
 import scipy.sparse as sp
 from scipy.linalg import lapack
 
-from predyn.envs.contact.area import ContactArea
+from predyn.envs.contact.area import ContactArea, same_areas
 from predyn.envs.contact.constraints import (
     area_rows,
     fill_balance,
@@ -247,9 +247,7 @@ class _Structure:
 
     def set_areas(self, areas: Sequence[ContactArea]) -> bool:
         """Refresh the pose-dependent balance rows; returns whether they changed."""
-        if len(areas) == len(self.last_areas) and all(
-            a is b for a, b in zip(areas, self.last_areas, strict=True)
-        ):
+        if same_areas(areas, self.last_areas):
             return False
         for i, area in enumerate(areas):
             self.rotations[i] = area.rotation
@@ -299,8 +297,7 @@ def _structure(areas: Sequence[ContactArea], objective: str, nv: int) -> _Struct
         last is not None
         and last.objective == objective
         and last.nv == nv
-        and len(areas) == len(last.last_areas)
-        and all(a is b for a, b in zip(areas, last.last_areas, strict=True))
+        and same_areas(areas, last.last_areas)
     ):
         return last
     key = (objective, nv, tuple(a.shape_key for a in areas))
