@@ -18,7 +18,7 @@ from predyn.envs.contact import (
 )
 from predyn.envs.contact import zmp as zmp_point
 from predyn.envs.reference import MARGIN_NAMES, Reference, describe
-from predyn.optim.dynamics import euler_rate_matrix, euler_rate_matrix_dot
+from predyn.optim.dynamics import euler_rate_matrix, euler_rate_matrix_dot, qpos_from_coordinates
 from predyn.optim.problem import PredictiveProblem
 from predyn.optim.solve import Solution
 
@@ -126,17 +126,93 @@ def mujoco_velocities(
     return qvel, qacc
 
 
+REFERENCE_RATE_HZ = 100.0
+"""Samples per second of a reference file between the solver's nodes (:func:`dense_motion`)."""
+
+
+def dense_motion(
+    problem: PredictiveProblem,
+    solution: Solution,
+    figures: ContactFigures,
+    rate_hz: float = REFERENCE_RATE_HZ,
+) -> tuple[Solution, NDArray[np.float64]]:
+    """The solved motion at ``rate_hz`` and at every node, and its margins there.
+
+    A motion's nodes are a fifth of a second apart or more; between them the solver's motion
+    is its B-spline, which a line through the nodes misses by many degrees in a quick motion
+    (kneeling: 26 deg at worst). Here the coordinates, their rates and accelerations are the
+    spline's at each sample; each area's contact wrench (in its frame) is interpolated
+    linearly between the nodes around the sample, and the torques are the problem's own
+    dynamics with both, so the base residual, zero at the nodes, need not be zero between
+    them. An area counts as down between two nodes where it is down at either. The margins
+    (computed at the nodes) are interpolated linearly, the smaller of the two where one is
+    not finite. At the nodes everything equals ``solution`` and ``figures.margins``.
+
+    Returns the motion as a :class:`Solution` on the new times (statistics unchanged) and the
+    margins, ``(T, 10)``.
+    """
+    grid = problem.grid
+    nodes = grid.times
+    uniform = np.linspace(0.0, grid.duration, int(round(grid.duration * rate_hz)) + 1)
+    apart = np.min(np.abs(uniform[:, None] - nodes[None, :]), axis=1) > 1e-9
+    times = np.sort(np.concatenate([nodes, uniform[apart]]))
+    control, wrench = problem.unpack(solution.x)
+    q = grid.basis(times) @ control
+    qd = grid.basis(times, 1) @ control
+    qdd = grid.basis(times, 2) @ control
+    k = np.clip(np.searchsorted(nodes, times, side="right") - 1, 0, len(nodes) - 2)
+    s = (times - nodes[k]) / (nodes[k + 1] - nodes[k])
+    n_areas = len(problem.area_names)
+    scale = np.tile(problem.wrench_scale, n_areas)[:, None]
+    local = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * scale  # (6 n, T)
+    tau = np.empty_like(q)
+    world = np.zeros((len(times), n_areas, 6))
+    for i in range(len(times)):
+        node = int(k[i]) + int(s[i] >= 1.0)
+        fn = problem.node_fns[problem.node_attachment[node]]
+        w = local[:, i].reshape(n_areas, 6).T if n_areas else np.zeros((6, 1))
+        tau_i, _, rot, _ = fn(q[i], qd[i], qdd[i], w)
+        tau[i] = np.asarray(tau_i).ravel()
+        rot = np.asarray(rot)
+        for a in range(n_areas):
+            r_a = rot[:, a].reshape(3, 3, order="F")
+            world[i, a] = np.concatenate([r_a @ w[:3, a], r_a @ w[3:, a]])
+    active = np.where(
+        (s > 0.0)[:, None] & (s < 1.0)[:, None],
+        solution.active[k] | solution.active[k + 1],
+        np.where((s >= 1.0)[:, None], solution.active[k + 1], solution.active[k]),
+    )
+    left, right = figures.margins[k], figures.margins[k + 1]
+    both = np.isfinite(left) & np.isfinite(right)
+    with np.errstate(invalid="ignore"):
+        lerp = (1.0 - s)[:, None] * left + s[:, None] * right
+    margins = np.where(both, lerp, np.minimum(left, right))
+    margins[s <= 0.0] = left[s <= 0.0]
+    margins[s >= 1.0] = right[s >= 1.0]
+    qpos = np.array([qpos_from_coordinates(row, problem.base) for row in q])
+    dense = solution._replace(
+        times=times, q=q, qd=qd, qdd=qdd, qpos=qpos, tau=tau, wrenches=world, active=active
+    )
+    return dense, margins
+
+
 def to_reference(
     problem: PredictiveProblem,
     solution: Solution,
     figures: ContactFigures,
     extra: dict[str, Any] | None = None,
     task: str = "",
+    rate_hz: float | None = REFERENCE_RATE_HZ,
 ) -> Reference:
     """The solution as a reference file in MuJoCo's conventions.
 
-    ``task`` names the reference's task (by default the problem's).
+    ``task`` names the reference's task (by default the problem's). With ``rate_hz``, the
+    motion is sampled that often between its nodes (:func:`dense_motion`); with ``None``, at
+    ``solution``'s times as they are (``figures.margins`` at those times).
     """
+    margins = figures.margins
+    if rate_hz is not None:
+        solution, margins = dense_motion(problem, solution, figures, rate_hz)
     vel = [
         mujoco_velocities(q, qd, qdd, problem.base)
         for q, qd, qdd in zip(solution.q, solution.qd, solution.qdd, strict=True)
@@ -164,7 +240,7 @@ def to_reference(
         area_names=solution.area_names,
         wrenches=solution.wrenches,
         active=solution.active,
-        margins=figures.margins,
+        margins=margins,
         target=problem.target,
         avatar=describe(problem.human.avatar),
         rifle=describe(problem.human.rifle),

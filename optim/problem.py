@@ -299,6 +299,9 @@ class PredictiveProblem:
         )
         points = self.collisions.body_points()
         node_fns = {a: d.node_function(area_sites, regular, points) for a, d in self.dyns.items()}
+        self.node_fns = node_fns
+        """The dynamics at one time, by rifle attachment: ``(q, qd, qdd, local wrenches) ->
+        (tau, site positions, site rotations, body points)``, the contact areas' sites first."""
         final_fn = self.dyn.node_function(area_sites, final, points)
         self.poses: list[dict[str, tuple[Any, Any]]] = []
         node_wrenches: list[list[Any]] = []

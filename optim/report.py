@@ -273,7 +273,7 @@ def write_chain_outputs(
     part's rifle attachment); with ``reference_parts``, the first so many parts joined as the
     reference of ``reference_task`` (``prone``: going prone, for ``predyn/Prone-v0``).
     """
-    from predyn.optim.export import join_figures
+    from predyn.optim.export import dense_motion
     from predyn.optim.solve import join_solutions
 
     out.mkdir(parents=True, exist_ok=True)
@@ -286,12 +286,15 @@ def write_chain_outputs(
     paths["joints plot"], paths["wrenches plot"] = joints, wrenches
     if 0 < reference_parts <= len(parts):
         first = parts[:reference_parts]
-        solution = join_solutions([s for _, s in first])
-        part_figures = [contact_figures(p, s) for p, s in first]
-        joined_figures = join_figures(
-            part_figures, [s.area_names for _, s in first], solution.area_names
+        # Each part sampled between its nodes on its own spline, then joined (each later
+        # part's first sample, the last one's end, dropped).
+        dense = [dense_motion(p, s, contact_figures(p, s)) for p, s in first]
+        solution = join_solutions([d for d, _ in dense])
+        margins = np.concatenate([m if i == 0 else m[1:] for i, (_, m) in enumerate(dense)])
+        figures_at_samples = figures._replace(margins=margins)  # to_reference reads margins
+        reference = to_reference(
+            first[-1][0], solution, figures_at_samples, task=reference_task, rate_hz=None
         )
-        reference = to_reference(first[-1][0], solution, joined_figures, task=reference_task)
         paths["reference"] = reference.save(out / "reference.npz")
     qpos, times, models = [], [], []
     offset = 0.0

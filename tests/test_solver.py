@@ -72,8 +72,10 @@ def test_outputs_are_written(aim):
     ):
         assert key in report, key
     ref = load_reference(aim.paths["reference"])
-    assert ref.qpos.shape == (5, 56) and ref.task == "aim"
-    np.testing.assert_allclose(ref.wrenches, aim.solution.wrenches)
+    assert ref.task == "aim" and ref.qpos.shape == (len(ref.times), 56)
+    assert len(ref.times) > 100 * aim.problem.grid.duration  # 100 Hz and the nodes
+    at = np.searchsorted(ref.times, aim.solution.times)
+    np.testing.assert_allclose(ref.wrenches[at], aim.solution.wrenches, atol=1e-9)
 
 
 @pytest.mark.slow
@@ -111,6 +113,82 @@ def test_a_solver_kept_from_one_target_solves_another_as_a_fresh_one(human, aim)
     # Another configuration is another solver.
     predict("aim", human, other, SolverConfig(**COARSE, tol=1e-7), warm=aim, solvers=solvers)
     assert len(solvers) == 2
+
+
+@pytest.mark.slow
+def test_the_reference_samples_the_solved_motion_between_the_nodes(human, aim):
+    """The reference file holds the solver's spline at 100 Hz: the nodes as solved, between
+    them velocities and accelerations that are the positions' rates, and torques that are
+    Pinocchio's inverse dynamics with the interpolated wrenches."""
+    import pinocchio as pin
+
+    from predyn.optim.export import (
+        contact_figures,
+        dense_motion,
+        mujoco_velocities,
+        to_reference,
+        world_areas,
+    )
+    from predyn.optim.solve import _solution
+
+    problem = aim.problem
+    # The solved aim holds still; its middle control points moved make a motion to sample.
+    control, wrench = (v.copy() for v in problem.unpack(aim.solution.x))  # views of x
+    control[1:3, N_BASE:] += np.random.default_rng(0).uniform(-0.3, 0.3, (2, problem.nv - N_BASE))
+    x = problem.pack(control, wrench)
+    zeros = {"g": problem.lbg, "f": 0.0, "lam_g": problem.lbg * 0, "lam_x": x * 0}
+    sol = _solution(problem, x, zeros, {}, 0.0)
+    figures = contact_figures(problem, sol)
+    ref = to_reference(problem, sol, figures)
+    assert len(ref.times) >= 100 * problem.grid.duration
+    at = [int(np.argmin(np.abs(ref.times - t))) for t in sol.times]
+    np.testing.assert_allclose(ref.times[at], sol.times, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ref.qpos[at], sol.qpos, rtol=0, atol=1e-12)
+    scale = float(np.abs(sol.tau).max())
+    np.testing.assert_allclose(ref.tau[at], sol.tau, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(ref.wrenches[at], sol.wrenches, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_array_equal(ref.active[at], sol.active)
+    np.testing.assert_array_equal(ref.margins[at], figures.margins)
+    # Between the nodes: the joints' velocities and accelerations are the rates of the
+    # positions and velocities (central differences on the 10 ms samples).
+    inner = [i for i in range(1, len(ref.times) - 1) if not {i - 1, i, i + 1} & set(at)]
+    t = ref.times
+    for value, rate in ((ref.qpos[:, 7:], ref.qvel[:, 6:]), (ref.qvel[:, 6:], ref.qacc[:, 6:])):
+        diff = np.array([(value[i + 1] - value[i - 1]) / (t[i + 1] - t[i - 1]) for i in inner])
+        assert np.abs(diff - rate[inner]).max() < 1e-3 * (1.0 + np.abs(rate).max())
+    # ... and the torques between two nodes are the inverse dynamics there.
+    dense, _ = dense_motion(problem, sol, figures)
+    i = inner[len(inner) // 2]
+    qpos, q, qd, qdd = dense.qpos[i], dense.q[i], dense.qd[i], dense.qdd[i]
+    qvel, qacc = mujoco_velocities(q, qd, qdd, problem.base)
+    np.testing.assert_allclose(ref.qvel[i], qvel, rtol=0, atol=1e-12)
+    pmodel = human.pin_model
+    pdata = pmodel.createData()
+    qp = human.q_to_pinocchio(qpos)
+    pin.forwardKinematics(pmodel, pdata, qp)
+    areas = world_areas(problem, qpos)
+    fext = [pin.Force.Zero() for _ in range(pmodel.njoints)]
+    for a in np.flatnonzero(dense.active[i]):
+        joint = pmodel.frames[pmodel.getFrameId(problem.body_areas[a].body)].parentJoint
+        placement = pdata.oMi[joint]
+        w = dense.wrenches[i, a]
+        moment = w[3:] + np.cross(areas[a].center - placement.translation, w[:3])
+        fext[joint] = fext[joint] + pin.Force(
+            placement.rotation.T @ w[:3], placement.rotation.T @ moment
+        )
+    tau_pin = pin.rnea(
+        pmodel,
+        pdata,
+        qp,
+        human.v_to_pinocchio(qpos, qvel),
+        human.a_to_pinocchio(qpos, qvel, qacc),
+        fext,
+    )
+    tau_mj = human.force_from_pinocchio(qpos, tau_pin)
+    np.testing.assert_allclose(ref.tau[i, N_BASE:], tau_mj[N_BASE:], rtol=0, atol=1e-8 * scale)
+    # A line through the nodes would not do: it misses the spline between them.
+    line = np.array([np.interp(t, sol.times, sol.qpos[:, j]) for j in range(7, 56)]).T
+    assert np.abs(line - ref.qpos[:, 7:]).max() > np.radians(1.0)
 
 
 @pytest.mark.slow
@@ -234,9 +312,9 @@ def test_an_ncm_motion_with_the_zmp_partition_meets_the_zmp_rows(human, aim):
     ]
     assert len(zmp_rows) == 3 * len(aim.solution.times)
     assert max(before[k] for k in zmp_rows) > 1e-2  # NCM wrenches, uniform weights
-    assert max(after[k] for k in zmp_rows) < 1e-8
+    assert max(after[k] for k in zmp_rows) < 1e-7  # IPOPT's tolerance: 1e-6
     # The motion and its total reaction are kept: base equilibrium holds as before.
-    assert max(v for k, v in after.items() if k.startswith("base equilibrium")) < 1e-8
+    assert max(v for k, v in after.items() if k.startswith("base equilibrium")) < 1e-7
     np.testing.assert_array_equal(zmp.unpack(guess)[0], zmp.unpack(plain)[0])
 
 
