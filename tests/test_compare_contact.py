@@ -5,8 +5,8 @@ import json
 from dataclasses import replace
 
 import numpy as np
-import pinocchio as pin
 import pytest
+from inverse_dynamics import pinocchio_torques
 
 from predyn.envs.contact import (
     friction_constraint,
@@ -173,30 +173,9 @@ def test_after_torques_match_pinocchio(human, compared):
     k = _on_ground_nodes(comparison)[len(_on_ground_nodes(comparison)) // 2]
     q, qd, qdd, qpos = solution.q[k], solution.qd[k], solution.qdd[k], solution.qpos[k]
     qvel, qacc = mujoco_velocities(q, qd, qdd)
-    pmodel = human.pin_model
-    pdata = pmodel.createData()
-    qp = human.q_to_pinocchio(qpos)
-    pin.forwardKinematics(pmodel, pdata, qp)
-    areas = world_areas(problem, qpos)
-    fext = [pin.Force.Zero() for _ in range(pmodel.njoints)]
-    for a in np.flatnonzero(comparison.on_ground[k]):
-        body = problem.body_areas[a].body
-        joint = pmodel.frames[pmodel.getFrameId(body)].parentJoint
-        placement = pdata.oMi[joint]  # world <- joint
-        w = comparison.repartitioned_wrenches[k, a]
-        moment = w[3:] + np.cross(areas[a].center - placement.translation, w[:3])
-        fext[joint] = fext[joint] + pin.Force(
-            placement.rotation.T @ w[:3], placement.rotation.T @ moment
-        )
-    tau_pin = pin.rnea(
-        pmodel,
-        pdata,
-        qp,
-        human.v_to_pinocchio(qpos, qvel),
-        human.a_to_pinocchio(qpos, qvel, qacc),
-        fext,
-    )
-    tau_mj = human.force_from_pinocchio(qpos, tau_pin)  # MuJoCo's generalised forces
+    on = comparison.on_ground[k]
+    wrenches = comparison.repartitioned_wrenches[k]
+    tau_mj = pinocchio_torques(human, problem, qpos, qvel, qacc, on, wrenches)
     tau = tau_mj.copy()
     tau[3:6] = euler_rate_matrix(q[3:6]).T @ tau_mj[3:6]  # onto the Euler-rate coordinates
     scale = np.abs(tau).max()

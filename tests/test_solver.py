@@ -120,15 +120,9 @@ def test_the_reference_samples_the_solved_motion_between_the_nodes(human, aim):
     """The reference file holds the solver's spline at 100 Hz: the nodes as solved, between
     them velocities and accelerations that are the positions' rates, and torques that are
     Pinocchio's inverse dynamics with the interpolated wrenches."""
-    import pinocchio as pin
+    from inverse_dynamics import pinocchio_torques
 
-    from predyn.optim.export import (
-        contact_figures,
-        dense_motion,
-        mujoco_velocities,
-        to_reference,
-        world_areas,
-    )
+    from predyn.optim.export import contact_figures, dense_motion, mujoco_velocities, to_reference
     from predyn.optim.solve import _solution
 
     problem = aim.problem
@@ -162,29 +156,7 @@ def test_the_reference_samples_the_solved_motion_between_the_nodes(human, aim):
     qpos, q, qd, qdd = dense.qpos[i], dense.q[i], dense.qd[i], dense.qdd[i]
     qvel, qacc = mujoco_velocities(q, qd, qdd, problem.base)
     np.testing.assert_allclose(ref.qvel[i], qvel, rtol=0, atol=1e-12)
-    pmodel = human.pin_model
-    pdata = pmodel.createData()
-    qp = human.q_to_pinocchio(qpos)
-    pin.forwardKinematics(pmodel, pdata, qp)
-    areas = world_areas(problem, qpos)
-    fext = [pin.Force.Zero() for _ in range(pmodel.njoints)]
-    for a in np.flatnonzero(dense.active[i]):
-        joint = pmodel.frames[pmodel.getFrameId(problem.body_areas[a].body)].parentJoint
-        placement = pdata.oMi[joint]
-        w = dense.wrenches[i, a]
-        moment = w[3:] + np.cross(areas[a].center - placement.translation, w[:3])
-        fext[joint] = fext[joint] + pin.Force(
-            placement.rotation.T @ w[:3], placement.rotation.T @ moment
-        )
-    tau_pin = pin.rnea(
-        pmodel,
-        pdata,
-        qp,
-        human.v_to_pinocchio(qpos, qvel),
-        human.a_to_pinocchio(qpos, qvel, qacc),
-        fext,
-    )
-    tau_mj = human.force_from_pinocchio(qpos, tau_pin)
+    tau_mj = pinocchio_torques(human, problem, qpos, qvel, qacc, dense.active[i], dense.wrenches[i])
     np.testing.assert_allclose(ref.tau[i, N_BASE:], tau_mj[N_BASE:], rtol=0, atol=1e-8 * scale)
     # A line through the nodes would not do: it misses the spline between them.
     line = np.array([np.interp(t, sol.times, sol.qpos[:, j]) for j in range(7, 56)]).T

@@ -1,0 +1,39 @@
+"""Pinocchio's inverse dynamics with contact wrenches, for the tests that check solver torques."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from predyn.optim.export import world_areas
+
+
+def pinocchio_torques(human, problem, qpos, qvel, qacc, active, wrenches):
+    """MuJoCo's generalised forces of Pinocchio's ``rnea`` with ``wrenches`` as external forces.
+
+    ``wrenches`` (n_areas, 6) are world-frame wrenches about each area's centre (placed by
+    MuJoCo's kinematics at ``qpos``); only the areas in ``active`` push.
+    """
+    pmodel = human.pin_model
+    pdata = pmodel.createData()
+    qp = human.q_to_pinocchio(qpos)
+    pin.forwardKinematics(pmodel, pdata, qp)
+    areas = world_areas(problem, qpos)
+    fext = [pin.Force.Zero() for _ in range(pmodel.njoints)]
+    for a in np.flatnonzero(active):
+        joint = pmodel.frames[pmodel.getFrameId(problem.body_areas[a].body)].parentJoint
+        placement = pdata.oMi[joint]  # world <- joint
+        w = wrenches[a]
+        moment = w[3:] + np.cross(areas[a].center - placement.translation, w[:3])
+        fext[joint] = fext[joint] + pin.Force(
+            placement.rotation.T @ w[:3], placement.rotation.T @ moment
+        )
+    tau = pin.rnea(
+        pmodel,
+        pdata,
+        qp,
+        human.v_to_pinocchio(qpos, qvel),
+        human.a_to_pinocchio(qpos, qvel, qacc),
+        fext,
+    )
+    return human.force_from_pinocchio(qpos, tau)
