@@ -1,5 +1,5 @@
-# Kneel and aim. The kneel solve converges (acceptable level, about 2 minutes cold); targets
-# whose solve does not are kept too, as their last iterates (include_unconverged).
+# Kneel and aim. The kneel solve converges (about 5 minutes cold, seconds warm in a dataset);
+# targets whose solve does not are kept too, as their last iterates (include_unconverged).
 task: kneel
 control_frequency_hz: 50
 include_unconverged: true
