@@ -365,3 +365,52 @@ def test_second_hip_keeps_the_heading_of_the_line_from_the_first(
     spin = (uk[0] * u0[1] - uk[1] * u0[0]) / (np.linalg.norm(uk) * np.linalg.norm(u0))
     np.testing.assert_allclose(value, [sites[k][1][2], spin], atol=1e-9)
     assert abs(spin) > 1e-3  # the motion does turn the hip line
+
+
+@pytest.mark.slow
+def test_the_going_prone_reference_samples_each_part_on_its_own_spline(
+    human: HumanModel, tmp_path
+) -> None:
+    """``predyn solve prone``'s reference: the two going-prone parts at 100 Hz, each on its
+    own spline, joined where the second starts (its first sample dropped), the nodes as the
+    parts have them."""
+    from predyn.envs.reference import load_reference
+    from predyn.optim.export import contact_figures, join_figures
+    from predyn.optim.predict import chain_guess
+    from predyn.optim.report import chain_report, write_chain_outputs
+    from predyn.optim.solve import _solution
+
+    config = SolverConfig(n_nodes=4, n_control=5)
+    target = np.array(GOING_PRONE_1.default_target)
+    parts = []
+    start = None
+    for task in (GOING_PRONE_1, GOING_PRONE_2):
+        problem = PredictiveProblem(human, task, target, config, start_qpos=start)
+        x = problem.initial_guess(chain_guess(human, task, target, start))
+        fake = {"g": problem.lbg, "f": 0.0, "lam_g": problem.lbg * 0, "lam_x": x * 0}
+        solution = _solution(problem, x, fake, {}, 0.0)
+        parts.append((problem, solution))
+        start = solution.qpos[-1]
+    joined = join_solutions([s for _, s in parts])
+    figures = join_figures(
+        [contact_figures(p, s) for p, s in parts],
+        [s.area_names for _, s in parts],
+        joined.area_names,
+    )
+    reports = [(p, s, {"npoa_angle_deg": 0.0, "aim_error_deg": 0.0}) for p, s in parts]
+    report = chain_report("prone", reports, 2, joined, figures)
+    paths = write_chain_outputs(
+        parts, joined, figures, report, tmp_path, reference_parts=2, reference_task="prone"
+    )
+    ref = load_reference(paths["reference"])
+    duration = sum(p.grid.duration for p, _ in parts)
+    assert ref.task == "prone" and ref.area_names == joined.area_names
+    assert np.all(np.diff(ref.times) > 0) and ref.times[-1] == pytest.approx(duration)
+    assert np.diff(ref.times).max() <= 0.01 + 1e-9
+    assert len(ref.times) == 2 * int(round(100 * parts[0][0].grid.duration)) + 1
+    at = [int(np.argmin(np.abs(ref.times - t))) for t in joined.times]
+    np.testing.assert_allclose(ref.times[at], joined.times, atol=1e-12)
+    np.testing.assert_allclose(ref.qpos[at], joined.qpos, atol=1e-12)
+    scale = float(np.abs(joined.wrenches).max())
+    np.testing.assert_allclose(ref.wrenches[at], joined.wrenches, atol=1e-9 * scale)
+    np.testing.assert_array_equal(ref.active[at], joined.active)
