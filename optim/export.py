@@ -7,19 +7,22 @@ from typing import Any, NamedTuple
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import lsq_linear
 
 from predyn.envs.contact import (
     ContactArea,
     NonCoplanarAreas,
     friction_constraint,
     ncm_constraint,
+    shift_wrench,
     stability_margins,
     torsion_constraint,
+    zmp_partition,
 )
 from predyn.envs.contact import zmp as zmp_point
 from predyn.envs.reference import MARGIN_NAMES, Reference, describe
 from predyn.optim.dynamics import euler_rate_matrix, euler_rate_matrix_dot, qpos_from_coordinates
-from predyn.optim.problem import PredictiveProblem
+from predyn.optim.problem import ZMP_DISTANCE_EPS_M, PredictiveProblem, corner_offsets
 from predyn.optim.solve import Solution
 
 
@@ -65,6 +68,62 @@ def world_areas(
             )
         )
     return areas
+
+
+def zmp_guess(problem: PredictiveProblem, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``x`` (another solve's motion and wrenches, ``problem.pack``-ed) as the ZMP method has it.
+
+    At every node with contact: the ground reaction of ``x``'s wrenches and its ZMP on the
+    ground plane, the uniform partition of that reaction among the areas down
+    (:func:`~predyn.envs.contact.zmp_partition` with the solver's smoothing length, as
+    :meth:`PredictiveProblem._zmp_constraints` writes it) and support weights that place the
+    ZMP (least squares within [0, 1]: the nearest point of the support polygon when the ZMP
+    lies outside). The motion is kept, so the ZMP method's rows hold at the result wherever
+    its reaction pushes and its ZMP lies in the polygon, which an NCM solve's does for areas
+    on the ground (its wrenches' centres of pressure lie in their areas). Nodes whose reaction
+    does not push keep their wrenches and uniform weights.
+    """
+    if problem.config.contact != "zmp":
+        raise ValueError(f"zmp_guess needs contact='zmp', not {problem.config.contact!r}")
+    control, wrench = problem.unpack(x)
+    wrench = wrench.copy()
+    scale = problem.wrench_scale
+    q_nodes = np.asarray(problem.q_nodes_fn(x)[0])
+    data = mujoco.MjData(problem.human.mj_model)
+    origin = np.zeros(3)
+    weights = []
+    for k, on in enumerate(problem.active):
+        down = np.flatnonzero(on)
+        if not len(down):
+            continue
+        placed = world_areas(problem, qpos_from_coordinates(q_nodes[k], problem.base), data)
+        areas = [placed[a] for a in down]
+        reaction = np.zeros(6)  # of x's wrenches, world frame, about the origin
+        for area, a in zip(areas, down, strict=True):
+            r, w = area.rotation, wrench[6 * a : 6 * a + 6, k] * scale
+            reaction += shift_wrench(np.concatenate([r @ w[:3], r @ w[3:]]), area.center, origin)
+        n_corners = problem.n_support_corners[k]
+        if reaction[2] <= 0.0:
+            weights.append(np.full(n_corners, 1.0 / n_corners))
+            continue
+        zmp = np.array([-reaction[4] / reaction[2], reaction[3] / reaction[2], 0.0])
+        partition = zmp_partition(
+            -reaction, origin, areas, zmp_point=zmp, distance_eps=ZMP_DISTANCE_EPS_M
+        )
+        corners = []
+        for area, a, w in zip(areas, down, partition.wrenches, strict=True):
+            r = area.rotation
+            wrench[6 * a : 6 * a + 3, k] = r.T @ w[:3] / scale[:3]
+            wrench[6 * a + 3 : 6 * a + 6, k] = r.T @ w[3:] / scale[3:]
+            corners += [
+                (area.center + r @ o)[:2] for o in corner_offsets(problem.body_areas[a].size)
+            ]
+        # The weights' sum (1) counts as a position of 10 m: kept when the ZMP is outside.
+        # BVLS (an active-set method) places a ZMP inside the polygon exactly.
+        rows = np.vstack([np.array(corners).T, np.full(n_corners, 10.0)])
+        target = np.append(zmp[:2], 10.0)
+        weights.append(lsq_linear(rows, target, bounds=(0.0, 1.0), method="bvls").x)
+    return np.concatenate([control.T.ravel(), wrench.T.ravel(), *weights])
 
 
 def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFigures:

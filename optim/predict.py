@@ -25,7 +25,7 @@ from predyn.envs.tasks import TaskSpec, get_task
 from predyn.envs.tasks.prone import STAND_PRONE_AIM
 from predyn.optim.collision import ClearanceTask
 from predyn.optim.dynamics import qpos_from_coordinates
-from predyn.optim.export import ContactFigures, contact_figures, join_figures
+from predyn.optim.export import ContactFigures, contact_figures, join_figures, zmp_guess
 from predyn.optim.problem import PredictiveProblem, SolverConfig
 from predyn.optim.report import build_report, chain_report, write_chain_outputs, write_outputs
 from predyn.optim.solve import Solution, build_solver, join_solutions, solve
@@ -275,7 +275,7 @@ def predict_chain(
             x0 = problem.pack(*other.unpack(other_solution.x))
             if problem.config.contact == "zmp" and other.config.contact != "zmp":
                 # Its motion with the ZMP method's wrenches: a point of the ZMP rows.
-                x0 = problem.zmp_guess(x0)
+                x0 = zmp_guess(problem, x0)
         else:
             final_qpos = chain_guess(human, task, target_v, start_qpos)
             waypoints: dict[int, NDArray[np.float64]] = {}

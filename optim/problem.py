@@ -25,7 +25,7 @@ point of aim) or an angle between the left foot and the target line fixed by the
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -96,6 +96,17 @@ ZMP_DISTANCE_EPS_M = 1e-4
 """ZMP method: smoothing length of the area-to-ZMP distances of the partition ratios, m."""
 SITE_IN_PLANE_M = 1e-9
 """A ground site this close to a flat area's plane (body frame) lies on the area."""
+
+
+def corner_offsets(size: Sequence[float]) -> list[NDArray[np.float64]]:
+    """The corners of a rectangle of ``size`` (length, width) in its frame, (4,) of (3,).
+
+    In the order of the ZMP method's support weights.
+    """
+    half_l, half_w = 0.5 * size[0], 0.5 * size[1]
+    return [
+        np.array([u * half_l, v * half_w, 0.0]) for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+    ]
 
 
 @dataclass(frozen=True)
@@ -398,7 +409,6 @@ class PredictiveProblem:
         regular = cfg.wrench_regularization * ca.sumsqr(wrench) / n_nodes
         self.f = effort + discomfort + regular
         self.lbx, self.ubx = self._bounds(joint_lo, joint_hi)
-        self._area_pose_fn: ca.Function | None = None  # built by zmp_guess when first needed
 
     def _zmp_constraints(self, node_wrenches: list[list[Any]], support: Any) -> list[Constraint]:
         """The ZMP method of sec. 4.6 on the ground plane, written on the wrench variables.
@@ -421,9 +431,7 @@ class PredictiveProblem:
             for a in on:
                 area = self.body_areas[a]
                 p_a, r_a = self.poses[k][f"{area.name}_area"]
-                half_l, half_w = 0.5 * area.size[0], 0.5 * area.size[1]
-                for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-                    corners.append(p_a + r_a @ ca.DM([u * half_l, v * half_w, 0.0]))
+                corners += [p_a + r_a @ ca.DM(o) for o in corner_offsets(area.size)]
             n_corners = self.n_support_corners[k]
             lam = support[offset : offset + n_corners]
             offset += n_corners
@@ -879,82 +887,6 @@ class PredictiveProblem:
         if self.config.contact != "zmp":
             support = []
         return np.concatenate([control.T.ravel(), wrench.T.ravel(), *support])
-
-    def zmp_guess(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``x`` (another solve's motion and wrenches, :meth:`pack`-ed) as the ZMP method has it.
-
-        At every node with contact: the ground reaction of ``x``'s wrenches and its ZMP on the
-        ground plane, the uniform partition of that reaction among the areas down (sec. 4.6,
-        as :meth:`_zmp_constraints` writes it) and support weights that place the ZMP (least
-        squares within [0, 1]: the nearest point of the support polygon when the ZMP lies
-        outside). The motion is kept, so the ZMP method's rows hold at the result wherever its
-        reaction pushes and its ZMP lies in the polygon, which an NCM solve's does for areas
-        on the ground (its wrenches' centres of pressure lie in their areas). Nodes whose
-        reaction does not push keep their wrenches and uniform weights.
-        """
-        if self.config.contact != "zmp":
-            raise ValueError(f"zmp_guess needs contact='zmp', not {self.config.contact!r}")
-        control, wrench = self.unpack(x)
-        wrench = wrench.copy()
-        n_nodes, n_areas = self.grid.n_nodes, len(self.area_names)
-        if self._area_pose_fn is None:
-            sites = [f"{a.name}_area" for a in self.body_areas]
-            self._area_pose_fn = ca.Function(
-                "area_poses",
-                [self.x],
-                [
-                    ca.horzcat(*[self.poses[k][s][0] for k in range(n_nodes) for s in sites]),
-                    ca.horzcat(*[self.poses[k][s][1] for k in range(n_nodes) for s in sites]),
-                ],
-            )
-        pos_dm, rot_dm = self._area_pose_fn(x)
-        pos = np.asarray(pos_dm).reshape(3, n_nodes, n_areas)
-        rot = np.asarray(rot_dm).reshape(3, n_nodes, n_areas, 3)  # [:, k, a, j]: column j
-        scale = self.wrench_scale
-        weights = []
-        for k in range(n_nodes):
-            on = np.flatnonzero(self.active[k])
-            if not len(on):
-                continue
-            n_corners = self.n_support_corners[k]
-            frames = [rot[:, k, a, :] for a in on]
-            centres = [pos[:, k, a] for a in on]
-            local = [wrench[6 * a : 6 * a + 6, k] * scale for a in on]
-            forces = [r @ w[:3] for r, w in zip(frames, local, strict=True)]
-            force = np.sum(forces, axis=0)
-            moment = np.sum(
-                [
-                    r @ w[3:] + np.cross(c, f)
-                    for r, w, c, f in zip(frames, local, centres, forces, strict=True)
-                ],
-                axis=0,
-            )
-            if force[2] <= 0.0:
-                weights.append(np.full(n_corners, 1.0 / n_corners))
-                continue
-            zmp = np.array([-moment[1] / force[2], moment[0] / force[2], 0.0])
-            moment_z = moment - np.cross(zmp, force)
-            inverse = np.array(
-                [
-                    1.0 / np.sqrt(np.sum((c[:2] - zmp[:2]) ** 2) + ZMP_DISTANCE_EPS_M**2)
-                    for c in centres
-                ]
-            )
-            shares = inverse / inverse.sum()
-            corners = []
-            for i, a in enumerate(on):
-                f_a = shares[i] * force
-                m_a = shares[i] * moment_z - np.cross(centres[i] - zmp, f_a)
-                wrench[6 * a : 6 * a + 3, k] = frames[i].T @ f_a / scale[:3]
-                wrench[6 * a + 3 : 6 * a + 6, k] = frames[i].T @ m_a / scale[3:]
-                half_l, half_w = 0.5 * self.body_areas[a].size[0], 0.5 * self.body_areas[a].size[1]
-                for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-                    corners.append((centres[i] + frames[i] @ [u * half_l, v * half_w, 0.0])[:2])
-            # The weights' sum (1) counts as a position of 10 m: kept when the ZMP is outside.
-            rows = np.vstack([np.array(corners).T, np.full(n_corners, 10.0)])
-            target = np.append(zmp[:2], 10.0)
-            weights.append(lsq_linear(rows, target, bounds=(0.0, 1.0)).x)
-        return np.concatenate([control.T.ravel(), wrench.T.ravel(), *weights])
 
     def unpack(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Control points ``(nc, nv)`` and scaled local wrenches ``(6 n_areas, n_nodes)``."""

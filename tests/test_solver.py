@@ -273,11 +273,12 @@ def test_an_ncm_motion_with_the_zmp_partition_meets_the_zmp_rows(human, aim):
     """The ZMP method's start from an NCM solve: the same motion, the uniform partition of its
     ground reaction and weights placing its ZMP meet the ZMP problem's own rows (the NCM
     wrenches' ZMP lies in the support polygon, so such a point exists)."""
+    from predyn.optim.export import zmp_guess
     from predyn.optim.solve import constraint_violation
 
     zmp = PredictiveProblem(human, AIM, aim.problem.target, SolverConfig(**COARSE, contact="zmp"))
     plain = zmp.pack(*aim.problem.unpack(aim.solution.x))
-    guess = zmp.zmp_guess(plain)
+    guess = zmp_guess(zmp, plain)
     before, after = constraint_violation(zmp, plain), constraint_violation(zmp, guess)
     zmp_rows = [
         k for k in after if k.startswith(("ZMP in", "uniform partition", "ground reaction"))

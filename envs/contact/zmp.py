@@ -171,6 +171,7 @@ def zmp_partition(
     areas: Sequence[ContactArea],
     *,
     zmp_point: Sequence[float] | None = None,
+    distance_eps: float = 0.0,
 ) -> ZMPPartition:
     """Uniform partitioning of the ZMP method (eqs. 4.6.3-4.6.7), the legacy baseline.
 
@@ -186,6 +187,8 @@ def zmp_partition(
         about: its reference point (m), (3,).
         areas: the contact areas; their centres are the GRF points ``p_beta``.
         zmp_point: the ZMP to use (m); computed from coplanar areas when omitted.
+        distance_eps: smoothing length of the distances, ``d = sqrt(|p - z|^2 + eps^2)``
+            (m; the predictive solver's rows use one, so that no ratio is singular).
 
     Returns:
         The contact wrenches about each area centre, the ratios and the ZMP.
@@ -194,7 +197,7 @@ def zmp_partition(
     z = zmp(ige_wrench, about_v, areas) if zmp_point is None else np.asarray(zmp_point, float)
     ige_z = shift_wrench(ige_wrench, about_v, z)
     centers = np.array([a.center for a in areas])  # (n, 3)
-    dist = np.linalg.norm(centers - z, axis=1)
+    dist = np.sqrt(np.sum((centers - z) ** 2, axis=1) + distance_eps**2)
     if np.any(dist < 1e-12):
         ratios = (dist < 1e-12).astype(float)
         ratios /= ratios.sum()
