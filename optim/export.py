@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import mujoco
@@ -23,7 +24,7 @@ from predyn.envs.contact import zmp as zmp_point
 from predyn.envs.reference import MARGIN_NAMES, Reference, describe
 from predyn.optim.dynamics import euler_rate_matrix, euler_rate_matrix_dot, qpos_from_coordinates
 from predyn.optim.problem import ZMP_DISTANCE_EPS_M, PredictiveProblem, corner_offsets
-from predyn.optim.solve import Solution
+from predyn.optim.solve import Solution, join_solutions
 
 
 class ContactFigures(NamedTuple):
@@ -261,17 +262,35 @@ def to_reference(
     figures: ContactFigures,
     extra: dict[str, Any] | None = None,
     task: str = "",
-    rate_hz: float | None = REFERENCE_RATE_HZ,
 ) -> Reference:
     """The solution as a reference file in MuJoCo's conventions.
 
-    ``task`` names the reference's task (by default the problem's). With ``rate_hz``, the
-    motion is sampled that often between its nodes (:func:`dense_motion`); with ``None``, at
-    ``solution``'s times as they are (``figures.margins`` at those times).
+    Sampled at :data:`REFERENCE_RATE_HZ` between its nodes (:func:`dense_motion`); ``task``
+    names the reference's task (by default the problem's).
     """
-    margins = figures.margins
-    if rate_hz is not None:
-        solution, margins = dense_motion(problem, solution, figures, rate_hz)
+    return _reference(problem, *dense_motion(problem, solution, figures), extra, task)
+
+
+def chain_reference(parts: Sequence[tuple[PredictiveProblem, Solution]], task: str) -> Reference:
+    """Consecutive solved parts as one reference file (``prone``: the two of going prone).
+
+    Each part is sampled on its own spline (:func:`dense_motion`), then they are joined as
+    :func:`~predyn.optim.solve.join_solutions` joins them, each later part's first sample (the
+    last one's end) dropped.
+    """
+    dense = [dense_motion(p, s, contact_figures(p, s)) for p, s in parts]
+    solution = join_solutions([d for d, _ in dense])
+    margins = np.concatenate([m if i == 0 else m[1:] for i, (_, m) in enumerate(dense)])
+    return _reference(parts[-1][0], solution, margins, None, task)
+
+
+def _reference(
+    problem: PredictiveProblem,
+    solution: Solution,
+    margins: NDArray[np.float64],
+    extra: dict[str, Any] | None,
+    task: str,
+) -> Reference:
     vel = [
         mujoco_velocities(q, qd, qdd, problem.base)
         for q, qd, qdd in zip(solution.q, solution.qd, solution.qdd, strict=True)

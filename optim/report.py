@@ -20,7 +20,7 @@ from predyn.envs.recording import record_motion  # noqa: E402
 from predyn.optim.dynamics import N_BASE  # noqa: E402
 from predyn.optim.export import (  # noqa: E402
     ContactFigures,
-    contact_figures,
+    chain_reference,
     to_reference,
     world_areas,
 )
@@ -273,9 +273,6 @@ def write_chain_outputs(
     part's rifle attachment); with ``reference_parts``, the first so many parts joined as the
     reference of ``reference_task`` (``prone``: going prone, for ``predyn/Prone-v0``).
     """
-    from predyn.optim.export import dense_motion
-    from predyn.optim.solve import join_solutions
-
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     report_path = out / "report.json"
@@ -285,16 +282,7 @@ def write_chain_outputs(
     joints, wrenches = plot_motion(problem, joined, out)
     paths["joints plot"], paths["wrenches plot"] = joints, wrenches
     if 0 < reference_parts <= len(parts):
-        first = parts[:reference_parts]
-        # Each part sampled between its nodes on its own spline, then joined (each later
-        # part's first sample, the last one's end, dropped).
-        dense = [dense_motion(p, s, contact_figures(p, s)) for p, s in first]
-        solution = join_solutions([d for d, _ in dense])
-        margins = np.concatenate([m if i == 0 else m[1:] for i, (_, m) in enumerate(dense)])
-        figures_at_samples = figures._replace(margins=margins)  # to_reference reads margins
-        reference = to_reference(
-            first[-1][0], solution, figures_at_samples, task=reference_task, rate_hz=None
-        )
+        reference = chain_reference(parts[:reference_parts], reference_task)
         paths["reference"] = reference.save(out / "reference.npz")
     qpos, times, models = [], [], []
     offset = 0.0
