@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from inverse_dynamics import pinocchio_torques
+from helpers import pinocchio_torques
 
 from predyn.envs.contact import (
     friction_constraint,

@@ -374,11 +374,12 @@ def test_the_going_prone_reference_samples_each_part_on_its_own_spline(
     """``predyn solve prone``'s reference: the two going-prone parts at 100 Hz, each on its
     own spline, joined where the second starts (its first sample dropped), the nodes as the
     parts have them."""
+    from helpers import solution_at
+
     from predyn.envs.reference import load_reference
     from predyn.optim.export import contact_figures, join_figures
     from predyn.optim.predict import chain_guess
     from predyn.optim.report import chain_report, write_chain_outputs
-    from predyn.optim.solve import _solution
 
     config = SolverConfig(n_nodes=4, n_control=5)
     target = np.array(GOING_PRONE_1.default_target)
@@ -387,8 +388,7 @@ def test_the_going_prone_reference_samples_each_part_on_its_own_spline(
     for task in (GOING_PRONE_1, GOING_PRONE_2):
         problem = PredictiveProblem(human, task, target, config, start_qpos=start)
         x = problem.initial_guess(chain_guess(human, task, target, start))
-        fake = {"g": problem.lbg, "f": 0.0, "lam_g": problem.lbg * 0, "lam_x": x * 0}
-        solution = _solution(problem, x, fake, {}, 0.0)
+        solution = solution_at(problem, x)
         parts.append((problem, solution))
         start = solution.qpos[-1]
     joined = join_solutions([s for _, s in parts])

@@ -120,18 +120,16 @@ def test_the_reference_samples_the_solved_motion_between_the_nodes(human, aim):
     """The reference file holds the solver's spline at 100 Hz: the nodes as solved, between
     them velocities and accelerations that are the positions' rates, and torques that are
     Pinocchio's inverse dynamics with the interpolated wrenches."""
-    from inverse_dynamics import pinocchio_torques
+    from helpers import pinocchio_torques, solution_at
 
     from predyn.optim.export import contact_figures, dense_motion, mujoco_velocities, to_reference
-    from predyn.optim.solve import _solution
 
     problem = aim.problem
     # The solved aim holds still; its middle control points moved make a motion to sample.
     control, wrench = (v.copy() for v in problem.unpack(aim.solution.x))  # views of x
     control[1:3, N_BASE:] += np.random.default_rng(0).uniform(-0.3, 0.3, (2, problem.nv - N_BASE))
     x = problem.pack(control, wrench)
-    zeros = {"g": problem.lbg, "f": 0.0, "lam_g": problem.lbg * 0, "lam_x": x * 0}
-    sol = _solution(problem, x, zeros, {}, 0.0)
+    sol = solution_at(problem, x)
     figures = contact_figures(problem, sol)
     ref = to_reference(problem, sol, figures)
     assert len(ref.times) >= 100 * problem.grid.duration

@@ -1,4 +1,7 @@
-"""Pinocchio's inverse dynamics with contact wrenches, for the tests that check solver torques."""
+"""Test helpers shared by several modules.
+
+Pinocchio's inverse dynamics with contact wrenches; a decision vector's motion as a solution.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +9,7 @@ import numpy as np
 import pinocchio as pin
 
 from predyn.optim.export import world_areas
+from predyn.optim.solve import _solution
 
 
 def pinocchio_torques(human, problem, qpos, qvel, qacc, active, wrenches):
@@ -37,3 +41,12 @@ def pinocchio_torques(human, problem, qpos, qvel, qacc, active, wrenches):
         fext,
     )
     return human.force_from_pinocchio(qpos, tau)
+
+
+def solution_at(problem, x):
+    """The motion, torques and wrenches of the decision vector ``x`` as an unsolved solution.
+
+    Its constraint values are taken as their lower bounds, its multipliers as zero.
+    """
+    unsolved = {"g": problem.lbg, "f": 0.0, "lam_g": problem.lbg * 0, "lam_x": x * 0}
+    return _solution(problem, x, unsolved, {}, 0.0)
