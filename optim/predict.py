@@ -114,7 +114,8 @@ def predict(
     the target is a parameter of the solver, so the one built for a task, avatar, rifle,
     configuration and kind of start serves every target, and building it (its exact
     derivatives) takes most of a warm solve's time. A solver missing from it is built and
-    added.
+    added; the one used goes last in the mapping's order, so dropping the first entries drops
+    the least recently used.
     """
     if task_name in CHAINS:
         return predict_chain(task_name, human, target, config, out, progress)
@@ -144,11 +145,12 @@ def predict(
     solver = None
     if solvers is not None:
         key = solver_key(problem, warm_solution is not None)
-        solver = solvers.get(key)
+        solver = solvers.pop(key, None)
         if solver is None:
-            solver = solvers[key] = build_solver(problem, warm_solution is not None)
+            solver = build_solver(problem, warm_solution is not None)
         else:
             progress("  the solver built for an earlier target serves this one")
+        solvers[key] = solver  # last in the mapping's order: the most recently used
     progress("solving with IPOPT")
     solution = solve(problem, x0, warm_solution, solver)
     progress(

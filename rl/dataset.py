@@ -197,7 +197,7 @@ def solve_sample(
             solvers=_SOLVERS,
         )
         while len(_SOLVERS) > SOLVER_CACHE_SIZE:
-            _SOLVERS.pop(next(iter(_SOLVERS)))  # the oldest
+            _SOLVERS.pop(next(iter(_SOLVERS)))  # the least recently used
     except UnreachableTarget as err:
         return {"status": "unreachable", "error": str(err)}
     report = dict(prediction.report)

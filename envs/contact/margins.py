@@ -629,9 +629,7 @@ def margin_array(
     if backend != "highs":
         raise ValueError(f'backend must be "highs" or "linprog", got {backend!r}')
     lp = _LAST[0]
-    if lp is None or not (
-        same_areas(areas, lp.last_areas)
-    ):
+    if lp is None or not same_areas(areas, lp.last_areas):
         key = tuple(a.shape_key for a in areas)
         lp = _CACHE.get(key)
         if lp is None:
