@@ -10,7 +10,8 @@ to the seed's (about 30 degrees standing, 42 kneeling) and the field manual's (4
 With ``--zmp``, the same task is solved with the ZMP method too (sec. 4.6) and the ratio of
 the two efforts and the ZMP method's NCM violations are printed (the seed's chapter 9
 comparison, on our own motion). ``prone`` (stand, go prone, aim while prone: three problems in
-a row) is solved cold only: the time of each part and of the whole against the goal of 15
+a row) is solved cold only, each later part's solver built ahead on the second core: the
+progress with its clock, the time of each part and of the whole against the goal of 15
 minutes, and the natural point of aim (body line to target line, seed ~54 deg).
 """
 
@@ -87,7 +88,11 @@ def main() -> None:
 def prone(human: HumanModel, config: SolverConfig) -> None:
     """Stand, go prone, aim while prone, cold: each part's time and the whole's."""
     start = time.perf_counter()
-    result = predict("prone", human, None, config)
+
+    def progress(line: str) -> None:
+        print(f"[{time.perf_counter() - start:6.0f} s] {line}", flush=True)
+
+    result = predict("prone", human, None, config, progress=progress)
     total = time.perf_counter() - start
     print(f"== prone ({len(result.parts)} of 3 parts solved)")
     for problem, solution in result.parts:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
+from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -28,7 +29,14 @@ from predyn.optim.dynamics import qpos_from_coordinates
 from predyn.optim.export import ContactFigures, contact_figures, join_figures, zmp_guess
 from predyn.optim.problem import PredictiveProblem, SolverConfig
 from predyn.optim.report import build_report, chain_report, write_chain_outputs, write_outputs
-from predyn.optim.solve import Solution, build_solver, join_solutions, solve
+from predyn.optim.solve import (
+    Solution,
+    SolverProcess,
+    build_solver,
+    join_solutions,
+    solve,
+    solver_key,
+)
 
 MIN_TARGET_DISTANCE_M = 1.5
 MAX_TARGET_DISTANCE_M = 1000.0
@@ -104,6 +112,7 @@ def predict(
     progress: Callable[[str], object] = lambda _: None,
     warm: Prediction | None = None,
     solvers: MutableMapping[tuple[str, ...], Any] | None = None,
+    build_ahead: bool = True,
 ) -> Prediction:
     """Solve ``task_name`` for ``human`` aiming at ``target``; write outputs into ``out``.
 
@@ -116,9 +125,14 @@ def predict(
     derivatives) takes most of a warm solve's time. A solver missing from it is built and
     added; the one used goes last in the mapping's order, so dropping the first entries drops
     the least recently used.
+
+    ``build_ahead``: for a chained task, build each later part's solver in a child process
+    while the part before it solves (:func:`predict_chain`).
     """
     if task_name in CHAINS:
-        return predict_chain(task_name, human, target, config, out, progress)
+        return predict_chain(
+            task_name, human, target, config, out, progress, build_ahead=build_ahead
+        )
     task = get_task(task_name)
     target_v = np.asarray(task.default_target if target is None else target, dtype=float)
     check_target(task, target_v)
@@ -164,23 +178,6 @@ def predict(
         progress(f"writing results to {out}")
         paths = write_outputs(problem, solution, figures, report, out)
     return Prediction(problem, solution, figures, report, paths)
-
-
-def solver_key(problem: PredictiveProblem, warm: bool) -> tuple[str, ...]:
-    """What a built solver of ``problem`` depends on: all of the problem but its target.
-
-    The task, avatar, rifle and configuration (as their values), the start posture, and
-    whether the solver warm starts (IPOPT's options differ).
-    """
-    start = "task" if problem.start_qpos is None else problem.start_qpos.tobytes().hex()
-    return (
-        repr(problem.task),
-        repr(problem.human.avatar),
-        repr(problem.human.rifle),
-        repr(problem.config),
-        start,
-        "warm" if warm else "cold",
-    )
 
 
 def solve_final_posture(
@@ -242,6 +239,7 @@ def predict_chain(
     progress: Callable[[str], object] = lambda _: None,
     n_parts: int | None = None,
     guesses: Sequence[tuple[PredictiveProblem, Solution]] = (),
+    build_ahead: bool = True,
 ) -> Prediction:
     """Solve the parts of a chained task in order (``prone``: stand, go prone, aim prone).
 
@@ -255,55 +253,21 @@ def predict_chain(
     is an inverse-kinematics posture that keeps the areas already down where they are.
     The returned prediction holds the last part's problem and the joined motion; its report
     lists every part, and each part's outputs are written into a folder of its own.
+
+    With ``build_ahead``, the next part's solver is built in a child process
+    (:class:`SolverProcess`) while this part is built and solved, and the next part is solved
+    there: on two cores the whole takes the first build and the solves, not every build in
+    turn (about 70 s each for the prone parts). One build runs ahead at a time, so at most two
+    solvers are held at once (3-4 GB each for the prone parts).
     """
     parts = CHAINS[chain_name][:n_parts]
     config = replace(config or SolverConfig(), acceptable_obj_change_tol=CHAIN_OBJECTIVE_CHANGE)
     target_v = np.asarray(parts[-1].default_target if target is None else target, dtype=float)
     check_target(parts[-1], target_v)
-    results: list[Prediction] = []
-    start_qpos: NDArray[np.float64] | None = None
-    for i, task in enumerate(parts):
-        t0 = time.perf_counter()
-        progress(f"part {i + 1}/{len(parts)}: {task.description}")
-        problem = PredictiveProblem(human, task, target_v, config, start_qpos=start_qpos)
-        progress(
-            f"  {problem.x.shape[0]} variables, {problem.g.shape[0]} constraints, "
-            f"{problem.grid.n_nodes} nodes ({time.perf_counter() - t0:.1f} s)"
+    with ExitStack() as stack:
+        results = _solve_parts(
+            parts, human, target_v, config, out, progress, guesses, build_ahead, stack
         )
-        # The inverse-kinematics end posture keeps the feet where the standing start has them
-        # (they stay down from the start); a freely solved final posture would move them.
-        if i < len(guesses):
-            other, other_solution = guesses[i]
-            x0 = problem.pack(*other.unpack(other_solution.x))
-            if problem.config.contact == "zmp" and other.config.contact != "zmp":
-                # Its motion with the ZMP method's wrenches: a point of the ZMP rows.
-                x0 = zmp_guess(problem, x0)
-        else:
-            final_qpos = chain_guess(human, task, target_v, start_qpos)
-            waypoints: dict[int, NDArray[np.float64]] = {}
-            handover_nodes = [k for k, _, _ in problem.handovers()]
-            if handover_nodes and start_qpos is not None:
-                waypoints = projected_guess(human, problem, final_qpos, start_qpos)
-                progress(
-                    "  guess: every node on its contacts, both hands on the rifle at the "
-                    f"hand-overs (nodes {handover_nodes})"
-                )
-            x0 = problem.initial_guess(final_qpos, waypoints)
-        solution = solve(problem, x0)
-        progress(
-            f"  {solution.status} after {solution.iterations} iterations, "
-            f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
-        )
-        figures = contact_figures(problem, solution)
-        report = build_report(problem, solution, figures)
-        part_paths: dict[str, Path] = {}
-        if out is not None:
-            part_paths = write_outputs(problem, solution, figures, report, out / task.name)
-        results.append(Prediction(problem, solution, figures, report, part_paths))
-        if not solution.success:
-            progress(f"  part {task.name} failed: the parts after it are not solved")
-            break
-        start_qpos = solution.qpos[-1]
     solutions = [r.solution for r in results]
     joined = join_solutions(solutions)
     figures = join_figures(
@@ -332,6 +296,80 @@ def predict_chain(
             paths |= {f"{r.problem.task.name} {label}": path for label, path in r.paths.items()}
     pairs = tuple((r.problem, r.solution) for r in results)
     return Prediction(results[-1].problem, joined, figures, report, paths, pairs)
+
+
+def _solve_parts(
+    parts: Sequence[TaskSpec],
+    human: HumanModel,
+    target_v: NDArray[np.float64],
+    config: SolverConfig,
+    out: Path | None,
+    progress: Callable[[str], object],
+    guesses: Sequence[tuple[PredictiveProblem, Solution]],
+    build_ahead: bool,
+    stack: ExitStack,
+) -> list[Prediction]:
+    """The parts of a chain solved in order (:func:`predict_chain`), up to the first failure.
+
+    Solver processes built ahead are entered into ``stack``, which ends those left unused.
+    """
+    results: list[Prediction] = []
+    start_qpos: NDArray[np.float64] | None = None
+    ahead: dict[int, SolverProcess] = {}
+
+    def start_build(j: int) -> None:
+        if build_ahead and j < len(parts) and j not in ahead:
+            ahead[j] = stack.enter_context(SolverProcess(human, parts[j], target_v, config))
+
+    for i, task in enumerate(parts):
+        start_build(i + 1)
+        t0 = time.perf_counter()
+        progress(f"part {i + 1}/{len(parts)}: {task.description}")
+        problem = PredictiveProblem(human, task, target_v, config, start_qpos=start_qpos)
+        progress(
+            f"  {problem.x.shape[0]} variables, {problem.g.shape[0]} constraints, "
+            f"{problem.grid.n_nodes} nodes ({time.perf_counter() - t0:.1f} s)"
+        )
+        # The inverse-kinematics end posture keeps the feet where the standing start has them
+        # (they stay down from the start); a freely solved final posture would move them.
+        if i < len(guesses):
+            other, other_solution = guesses[i]
+            x0 = problem.pack(*other.unpack(other_solution.x))
+            if problem.config.contact == "zmp" and other.config.contact != "zmp":
+                # Its motion with the ZMP method's wrenches: a point of the ZMP rows.
+                x0 = zmp_guess(problem, x0)
+        else:
+            final_qpos = chain_guess(human, task, target_v, start_qpos)
+            waypoints: dict[int, NDArray[np.float64]] = {}
+            handover_nodes = [k for k, _, _ in problem.handovers()]
+            if handover_nodes and start_qpos is not None:
+                waypoints = projected_guess(human, problem, final_qpos, start_qpos)
+                progress(
+                    "  guess: every node on its contacts, both hands on the rifle at the "
+                    f"hand-overs (nodes {handover_nodes})"
+                )
+            x0 = problem.initial_guess(final_qpos, waypoints)
+        if i in ahead:
+            progress("  solving in the process that built this part's solver ahead")
+            with ahead.pop(i) as process:
+                solution = process.solve(problem, x0)
+        else:
+            solution = solve(problem, x0)
+        progress(
+            f"  {solution.status} after {solution.iterations} iterations, "
+            f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
+        )
+        figures = contact_figures(problem, solution)
+        report = build_report(problem, solution, figures)
+        part_paths: dict[str, Path] = {}
+        if out is not None:
+            part_paths = write_outputs(problem, solution, figures, report, out / task.name)
+        results.append(Prediction(problem, solution, figures, report, part_paths))
+        if not solution.success:
+            progress(f"  part {task.name} failed: the parts after it are not solved")
+            break
+        start_qpos = solution.qpos[-1]
+    return results
 
 
 def chain_guess(

@@ -2,21 +2,30 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import time
+import traceback
+from multiprocessing.connection import Connection
 from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from predyn.envs.human.model import HumanModel
+from predyn.envs.tasks import TaskSpec
 from predyn.optim.dynamics import N_BASE, qpos_from_coordinates
-from predyn.optim.problem import PredictiveProblem
+from predyn.optim.problem import PredictiveProblem, SolverConfig
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 class SolveFailed(RuntimeError):
     """IPOPT ended without a solution that meets the constraints (the message says why)."""
+
+
+class SolverProcessDied(RuntimeError):
+    """A :class:`SolverProcess` ended before it answered (killed, or out of memory)."""
 
 
 class Solution(NamedTuple):
@@ -84,6 +93,22 @@ def build_solver(problem: PredictiveProblem, warm: bool = False) -> ca.Function:
     return ca.nlpsol("predictive_dynamics", "ipopt", nlp, _ipopt_options(problem, warm))
 
 
+def solver_key(problem: PredictiveProblem, warm: bool) -> tuple[str, ...]:
+    """What a built solver of ``problem`` depends on: all of the problem but its target and start.
+
+    The task, avatar, rifle and configuration (as their values), and whether the solver warm
+    starts (IPOPT's options differ). The target is the solver's parameter and the start
+    posture the bounds of its start rows (:func:`solver_inputs`).
+    """
+    return (
+        repr(problem.task),
+        repr(problem.human.avatar),
+        repr(problem.human.rifle),
+        repr(problem.config),
+        "warm" if warm else "cold",
+    )
+
+
 def solve(
     problem: PredictiveProblem,
     x0: NDArray[np.float64],
@@ -96,8 +121,19 @@ def solve(
     """
     if solver is None:
         solver = build_solver(problem, warm is not None)
-    args: dict[str, Any] = {
-        "x0": x0,
+    return _solution(problem, *_run(solver, solver_inputs(problem, x0, warm)))
+
+
+def solver_inputs(
+    problem: PredictiveProblem, x0: NDArray[np.float64], warm: Solution | None = None
+) -> dict[str, NDArray[np.float64]]:
+    """The numbers IPOPT solves ``problem`` with: start point, bounds, target, multipliers.
+
+    The start posture of a part of a chain enters here only (the start rows' bounds), not the
+    solver: one built for a part serves every start posture of it.
+    """
+    args = {
+        "x0": np.asarray(x0, dtype=float),
         "lbx": problem.lbx,
         "ubx": problem.ubx,
         "lbg": problem.lbg,
@@ -106,12 +142,144 @@ def solve(
     }
     if warm is not None:
         args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
+    return args
+
+
+def _run(
+    solver: ca.Function, inputs: dict[str, NDArray[np.float64]]
+) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]], dict[str, Any], float]:
+    """Call IPOPT: the solution vector, its outputs as arrays, the statistics, the seconds."""
     start = time.perf_counter()
-    out = solver(**args)
+    out = solver(**inputs)
     seconds = time.perf_counter() - start
-    stats = solver.stats()
-    x = np.asarray(out["x"]).ravel()
-    return _solution(problem, x, out, stats, seconds)
+    arrays = {k: np.asarray(v).ravel() for k, v in out.items()}
+    return arrays["x"], arrays, solver.stats(), seconds
+
+
+class SolverProcess:
+    """The IPOPT solver of one task built and run in a child process, to overlap other work.
+
+    Building a solver (its exact derivatives) takes a minute or more for the prone parts, on
+    one core. Started early, a later part's build runs on the second core while this process
+    builds and solves the earlier parts; the later part is then solved in the child, which
+    sends back what IPOPT returned. The child builds its problem with the task's own start
+    posture: a solver serves every target and start posture of its problem
+    (:func:`solver_inputs`), so it can be built before the start is known.
+
+    A context manager; :meth:`close` ends the child. The child is a daemon: it ends with this
+    process too.
+    """
+
+    def __init__(
+        self,
+        human: HumanModel,
+        task: TaskSpec,
+        target: NDArray[np.float64],
+        config: SolverConfig,
+        warm: bool = False,
+    ) -> None:
+        self.task = task
+        self.warm = warm
+        # Spawned, not forked: the child starts from a clean interpreter (no copied BLAS
+        # threads or solver state), the same on every platform.
+        context = multiprocessing.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(
+            target=_serve_solver,
+            args=(child, human, task, np.asarray(target, dtype=float), config, warm),
+            name=f"predyn-solver-{task.name}",
+            daemon=True,
+        )
+        self._process.start()
+        child.close()
+        self._key: tuple[str, ...] | None = None
+
+    def solve(
+        self,
+        problem: PredictiveProblem,
+        x0: NDArray[np.float64],
+        warm: Solution | None = None,
+    ) -> Solution:
+        """Solve ``problem`` (of this process's task) in the child, as :func:`solve` would.
+
+        Waits for the child's build if it is still running. Raises :class:`ValueError` for a
+        problem the child's solver was not built for, :class:`SolverProcessDied` if the child
+        ended, and :class:`RuntimeError` with the child's traceback if it failed.
+        """
+        if (warm is not None) != self.warm:
+            raise ValueError(
+                f"this process's solver is for {'warm' if self.warm else 'cold'} starts"
+            )
+        if self._key is None:
+            self._key = self._receive()  # the child's problem, once built
+        key = solver_key(problem, self.warm)
+        if key != self._key:
+            raise ValueError(
+                f"problem of {problem.task.name} does not match the solver built for "
+                f"{self.task.name}: {key} != {self._key}"
+            )
+        self._conn.send(solver_inputs(problem, x0, warm))
+        return _solution(problem, *self._receive())
+
+    def _receive(self) -> Any:
+        try:
+            while not self._conn.poll(1.0):
+                if not self._process.is_alive():
+                    raise EOFError
+            kind, value = self._conn.recv()
+        except EOFError as error:
+            self._process.join(timeout=5.0)
+            raise SolverProcessDied(
+                f"the solver process of {self.task.name} ended (exit code "
+                f"{self._process.exitcode}) before it answered; out of memory?"
+            ) from error
+        if kind == "error":
+            raise RuntimeError(f"the solver process of {self.task.name} failed:\n{value}")
+        return value
+
+    def close(self) -> None:
+        """End the child (at once if it is still building or solving); again does nothing."""
+        if self._conn.closed:
+            return
+        if self._process.is_alive():
+            try:
+                self._conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            self._process.join(timeout=5.0)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        self._conn.close()
+
+    def __enter__(self) -> SolverProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _serve_solver(
+    conn: Connection,
+    human: HumanModel,
+    task: TaskSpec,
+    target: NDArray[np.float64],
+    config: SolverConfig,
+    warm: bool,
+) -> None:
+    """The child of :class:`SolverProcess`: build, send the key, answer solves until ``None``."""
+    try:
+        problem = PredictiveProblem(human, task, target, config)
+        solver = build_solver(problem, warm)
+        conn.send(("ok", solver_key(problem, warm)))
+    except Exception:
+        conn.send(("error", traceback.format_exc()))
+        return
+    while (inputs := conn.recv()) is not None:
+        try:
+            conn.send(("ok", _run(solver, inputs)))
+        except Exception:
+            conn.send(("error", traceback.format_exc()))
 
 
 def constraint_violation(problem: PredictiveProblem, x: NDArray[np.float64]) -> dict[str, float]:
@@ -139,7 +307,7 @@ def _solution(
     n_areas = len(problem.area_names)
     flat = np.asarray(problem.wrench_fn(x))  # (6, n_areas * N)
     wrenches = flat.T.reshape(problem.grid.n_nodes, n_areas, 6)
-    g = np.asarray(out["g"]).ravel()
+    g = out["g"]
     violation = float(
         max(np.max(problem.lbg - g, initial=0.0), np.max(g - problem.ubg, initial=0.0))
     )
@@ -160,15 +328,15 @@ def _solution(
         area_names=problem.area_names,
         effort=effort,
         discomfort=float(problem.discomfort_fn(x)),
-        objective=float(out["f"]),
+        objective=float(out["f"][0]),
         status=status,
         success=status in SUCCESS_STATUSES and violation < 1e-4,
         iterations=int(stats.get("iter_count", -1)),
         seconds=seconds,
         max_violation=max(violation, bound_violation),
         x=x,
-        lam_g=np.asarray(out["lam_g"]).ravel(),
-        lam_x=np.asarray(out["lam_x"]).ravel(),
+        lam_g=out["lam_g"],
+        lam_x=out["lam_x"],
     )
 
 

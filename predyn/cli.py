@@ -201,6 +201,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
             config,
             out,
             progress=print,
+            build_ahead=args.build_ahead,
         )
     except (UnreachableTarget, InvalidTask) as err:
         print(f"predyn solve: error: {err}", file=sys.stderr)
@@ -306,6 +307,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mu", type=float, default=0.8, help="ground friction coefficient")
     p.add_argument("--max-iter", type=int, default=3000, help="IPOPT iteration limit")
     p.add_argument("--quiet", action="store_true", help="no IPOPT iteration log")
+    p.add_argument(
+        "--no-build-ahead",
+        dest="build_ahead",
+        action="store_false",
+        help="prone: build each part's solver in turn in this process, instead of the next "
+        "part's in a second process while a part solves (that needs two cores and room for "
+        "two solvers: 3-4 GB each)",
+    )
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/solve", help="output folder")
     p.set_defaults(func=_cmd_solve)

@@ -48,5 +48,5 @@ def solution_at(problem, x):
 
     Its constraint values are taken as their lower bounds, its multipliers as zero.
     """
-    unsolved = {"g": problem.lbg, "f": 0.0, "lam_g": problem.lbg * 0, "lam_x": x * 0}
+    unsolved = {"g": problem.lbg, "f": np.zeros(1), "lam_g": problem.lbg * 0, "lam_x": x * 0}
     return _solution(problem, x, unsolved, {}, 0.0)
