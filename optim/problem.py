@@ -149,6 +149,13 @@ class SolverConfig:
     constraint_tol: float = 1e-6
     """Largest constraint violation of a solution (IPOPT's ``constr_viol_tol``)."""
     hessian: Literal["exact", "limited-memory"] = "exact"
+    hessian_threads: int = 1
+    """Threads evaluating the exact Hessian of the Lagrangian, each over a run of time nodes
+    (:func:`~predyn.optim.solve.split_hessian`); 1 leaves it to CasADi, in one piece. The
+    Hessian takes about half of each iteration of the 15-node problems; two threads make
+    going prone 1's iterations 14 % faster. The sum in parts differs from the whole in
+    rounding, which IPOPT's path over hundreds of iterations can amplify (another iterate
+    count, another local optimum), so the documented solves keep 1."""
     mu_strategy: Literal["monotone", "adaptive"] | None = None
     """IPOPT's rule for the barrier parameter; ``None`` takes the task's
     (:attr:`~predyn.envs.tasks.spec.TaskSpec.mu_strategy`)."""
@@ -289,6 +296,7 @@ class PredictiveProblem:
         taus, world_wrenches, ncm_rows = [], [], []
         effort = 0
         discomfort = 0
+        objective_terms: list[Any] = []
         k_exp = 2 * cfg.discomfort_k
         mid, half = 0.5 * (joint_hi + joint_lo), 0.5 * (joint_hi - joint_lo)
         area_sites = tuple(f"{a.name}_area" for a in self.body_areas)
@@ -356,9 +364,12 @@ class PredictiveProblem:
                 constraints.append(
                     Constraint(f"torque limits, node {k}", tau[N_BASE:], torque_lo, torque_hi)
                 )
-            effort += grid.weights[k] * ca.sumsqr(tau[N_BASE:]) / self.torque_scale**2
+            effort_k = grid.weights[k] * ca.sumsqr(tau[N_BASE:]) / self.torque_scale**2
             ratio = (q[N_BASE:] - ca.DM(mid)) / ca.DM(half)  # (4q - 2(u + l)) / (u - l) / 2
-            discomfort += grid.weights[k] * cfg.discomfort_scale * ca.sum1((2 * ratio) ** k_exp)
+            discomfort_k = grid.weights[k] * cfg.discomfort_scale * ca.sum1((2 * ratio) ** k_exp)
+            effort += effort_k
+            discomfort += discomfort_k
+            objective_terms.append(effort_k + discomfort_k)
         self.tau_fn = ca.Function("tau_nodes", [self.x], [ca.horzcat(*taus)])  # no target in tau
         self.wrench_fn = ca.Function("world_wrenches", [self.x], [ca.horzcat(*world_wrenches)])
         self.effort_fn = ca.Function("effort", [self.x], [effort])
@@ -408,6 +419,10 @@ class PredictiveProblem:
         self.ubg = np.concatenate([c.ub for c in constraints])
         regular = cfg.wrench_regularization * ca.sumsqr(wrench) / n_nodes
         self.f = effort + discomfort + regular
+        self.objective_terms = [*objective_terms, regular]
+        """The objective as a sum: each node's effort and discomfort, then the regularisation
+        (:func:`~predyn.optim.solve.build_solver` splits the Hessian of the Lagrangian by node
+        time)."""
         self.lbx, self.ubx = self._bounds(joint_lo, joint_hi)
 
     def _zmp_constraints(self, node_wrenches: list[list[Any]], support: Any) -> list[Constraint]:
@@ -874,6 +889,36 @@ class PredictiveProblem:
         lbx.append(np.zeros(n_support))
         ubx.append(np.ones(n_support))
         return np.concatenate(lbx), np.concatenate(ubx)
+
+    def lagrangian_nodes(self) -> tuple[NDArray[np.int_], NDArray[np.int_]]:
+        """The time node of each constraint row and of each objective term, by its variables.
+
+        A wrench or support weight belongs to its node's time, a control point to the mean
+        time of its B-spline basis over the nodes; a row or term is at the mean time of the
+        variables it depends on, and belongs to the node nearest to it (node 0 when it depends
+        on none). Returns ``(row_nodes (m,), term_nodes (len(objective_terms),))``.
+        """
+        grid, nv = self.grid, self.nv
+        n_areas = len(self.area_names)
+        basis = np.abs(grid.b0)  # (n_nodes, n_control)
+        control_times = (basis * grid.times[:, None]).sum(0) / basis.sum(0)
+        var_times = np.concatenate(
+            [
+                np.tile(control_times, nv),  # vec() of control (nc, nv) stacks columns
+                np.repeat(grid.times, 6 * n_areas),
+                np.repeat(grid.times, self.n_support_corners),
+            ]
+        )
+
+        def nodes_of(expr: Any) -> NDArray[np.int_]:
+            colind, rows = (np.asarray(v) for v in ca.jacobian_sparsity(expr, self.x).get_ccs())
+            cols = np.repeat(np.arange(self.x.shape[0]), np.diff(colind))
+            count = np.bincount(rows, minlength=expr.shape[0])
+            total = np.bincount(rows, weights=var_times[cols], minlength=expr.shape[0])
+            times = np.where(count > 0, total / np.maximum(count, 1), grid.times[0])
+            return np.abs(times[:, None] - grid.times[None, :]).argmin(axis=1)
+
+        return nodes_of(self.g), nodes_of(ca.vertcat(*self.objective_terms))
 
     # Numeric helpers ---------------------------------------------------------------------
     def pack(

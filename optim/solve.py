@@ -87,10 +87,96 @@ def _ipopt_options(problem: PredictiveProblem, warm: bool) -> dict[str, Any]:
 def build_solver(problem: PredictiveProblem, warm: bool = False) -> ca.Function:
     """The IPOPT solver of ``problem`` (building its exact derivatives takes most of the time).
 
-    The target is a parameter, so one solver serves every target of the same problem.
+    The target is a parameter, so one solver serves every target of the same problem. With
+    the exact Hessian and ``config.hessian_threads > 1``, the Hessian is
+    :func:`split_hessian`'s.
     """
     nlp = {"x": problem.x, "f": problem.f, "g": problem.g, "p": problem.p}
-    return ca.nlpsol("predictive_dynamics", "ipopt", nlp, _ipopt_options(problem, warm))
+    options = _ipopt_options(problem, warm)
+    threads = problem.config.hessian_threads
+    if problem.config.hessian == "exact" and threads > 1:
+        options["hess_lag"] = split_hessian(problem, threads)
+    return ca.nlpsol("predictive_dynamics", "ipopt", nlp, options)
+
+
+def hessian_parts(problem: PredictiveProblem, n_parts: int) -> list[tuple[list[int], list[int]]]:
+    """The Lagrangian's rows and objective terms cut into ``n_parts`` runs of time nodes.
+
+    Each part is ``(rows of g, indices into problem.objective_terms)`` of consecutive nodes
+    (:meth:`~predyn.optim.problem.PredictiveProblem.lagrangian_nodes`); the cuts fall where
+    the parts' expressions are about equally large (SX instructions; each node's dynamics
+    dominates its part's Hessian). Every row and term is in exactly one part.
+    """
+    row_nodes, term_nodes = problem.lagrangian_nodes()
+    n_nodes = problem.grid.n_nodes
+    n_parts = max(1, min(n_parts, n_nodes))
+    sizes = []
+    for k in range(n_nodes):
+        rows = np.flatnonzero(row_nodes == k).tolist()
+        terms = [problem.objective_terms[i] for i in np.flatnonzero(term_nodes == k)]
+        expr = ca.vertcat(problem.g[rows], *terms)
+        sizes.append(ca.Function("node", [problem.x, problem.p], [expr]).n_instructions())
+    cumulative = np.cumsum(sizes)
+    ends = [
+        int(np.argmin(np.abs(cumulative - cumulative[-1] * j / n_parts))) + 1
+        for j in range(1, n_parts)
+    ]
+    bounds = [0, *sorted(set(ends)), n_nodes]
+    return [
+        (
+            np.flatnonzero((row_nodes >= lo) & (row_nodes < hi)).tolist(),
+            np.flatnonzero((term_nodes >= lo) & (term_nodes < hi)).tolist(),
+        )
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+        if lo < hi
+    ]
+
+
+def split_hessian(problem: PredictiveProblem, n_parts: int) -> ca.Function:
+    """The Hessian of the Lagrangian, upper triangle, as parts evaluated in parallel threads.
+
+    ``sigma f + lam^T g`` is the sum of the parts of :func:`hessian_parts` (each its rows'
+    terms of ``lam^T g`` and its objective terms times ``sigma``), so its Hessian is the sum
+    of theirs: one exact SX Hessian per part, all evaluated at once by CasADi's threaded map,
+    then added. IPOPT's ``hess_lag`` signature: ``(x, p, lam_f, lam_g) -> hess_gamma_x_x``.
+    """
+    x, p = problem.x, problem.p
+    sigma = ca.SX.sym("lam_f")
+    lam = ca.SX.sym("lam_g", problem.g.shape[0])
+    hessians: list[Any] = []
+    for rows, terms in hessian_parts(problem, n_parts):
+        objective = ca.sum1(ca.vertcat(*[problem.objective_terms[i] for i in terms]))
+        lagrangian = sigma * objective + ca.dot(lam[rows], problem.g[rows])
+        hessians.append(ca.triu(ca.hessian(lagrangian, x)[0]))
+    pattern = hessians[0].sparsity()
+    for h in hessians[1:]:
+        pattern = pattern.unite(h.sparsity())
+    parts = [
+        ca.Function(f"hess_part_{j}", [x, p, sigma, lam], [ca.project(h, pattern)])
+        for j, h in enumerate(hessians)
+    ]
+    n = len(parts)
+    xs, ps = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0])
+    sigmas, lams = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", problem.g.shape[0])
+    if n == 1:
+        total = parts[0](xs, ps, sigmas, lams)
+    else:
+        switch = ca.Function.conditional("hess_part", parts[:-1], parts[-1])
+        each = switch.map(n, "thread", n)(
+            ca.DM(np.arange(n)[None, :]),
+            *(ca.repmat(v, 1, n) for v in (xs, ps, sigmas, lams)),
+        )
+        nx = x.shape[0]
+        total = each[:, :nx]
+        for j in range(1, n):
+            total = total + each[:, j * nx : (j + 1) * nx]
+    return ca.Function(
+        "nlp_hess_l",
+        [xs, ps, sigmas, lams],
+        [total],
+        ["x", "p", "lam_f", "lam_g"],
+        ["hess_gamma_x_x"],
+    )
 
 
 def solver_key(problem: PredictiveProblem, warm: bool) -> tuple[str, ...]:

@@ -64,6 +64,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         options["n_nodes"] = args.nodes
     if args.control is not None:
         options["n_control"] = args.control
+    if args.hessian_threads is not None:
+        options["hessian_threads"] = args.hessian_threads
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
         result = build_dataset(args.out, args.task, plan, options, args.address, progress=print)
@@ -191,6 +193,13 @@ def add_subcommands(subparsers: Any) -> None:
         "--control", type=_positive_int, help="B-spline control points (default: the task's)"
     )
     p.add_argument("--max-iter", type=_positive_int, default=1500, help="IPOPT iteration limit")
+    p.add_argument(
+        "--hessian-threads",
+        type=_positive_int,
+        metavar="N",
+        help="threads per solve evaluating the exact Hessian (default 1; on Ray each solve "
+        "asks for this many CPUs)",
+    )
     p.add_argument(
         "--address",
         default=None,

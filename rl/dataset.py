@@ -46,7 +46,7 @@ MANIFEST_SCHEMA = 1
 SOLVED_TASKS = ("aim", "kneel")
 """Tasks a dataset can be built for. Prone is solved as a chain of three problems (about a
 quarter of an hour a target, ``predict_chain``), not by one problem per sample."""
-SOLVER_OPTIONS = ("n_nodes", "n_control", "max_iter", "azimuth_deg", "mu")
+SOLVER_OPTIONS = ("n_nodes", "n_control", "max_iter", "azimuth_deg", "mu", "hessian_threads")
 """Fields of :class:`predyn.optim.problem.SolverConfig` a dataset may set."""
 
 
@@ -247,9 +247,15 @@ class _LocalRunner:
 
 
 class _RayRunner:
-    """Runs samples as Ray tasks, one CPU each, as many at once as the cluster has CPUs."""
+    """Runs samples as Ray tasks, as many at once as the cluster has CPUs for.
 
-    def __init__(self, address: str, progress: Callable[[str], object]) -> None:
+    Each task asks for as many CPUs as its solver evaluates the Hessian with threads
+    (``SolverConfig.hessian_threads``), at most the cluster's.
+    """
+
+    def __init__(
+        self, address: str, progress: Callable[[str], object], cpus_per_solve: int = 1
+    ) -> None:
         try:
             import ray
         except ImportError:
@@ -263,10 +269,12 @@ class _RayRunner:
                 ray.init(include_dashboard=False)
             else:
                 ray.init(address=address)
-        self._remote = ray.remote(num_cpus=1)(solve_sample)
-        self.slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        cpus_per_solve = max(1, min(cpus_per_solve, cpus))  # more would never be scheduled
+        self._remote = ray.remote(num_cpus=cpus_per_solve)(solve_sample)
+        self.slots = max(1, cpus // cpus_per_solve)
         self._pending: dict[Any, str] = {}
-        progress(f"Ray cluster: {self.slots} CPUs, one solve per CPU")
+        progress(f"Ray cluster: {cpus} CPUs, {cpus_per_solve} per solve, {self.slots} at once")
 
     def submit(self, key: str, args: tuple[Any, ...]) -> None:
         self._pending[self._remote.remote(*args)] = key
@@ -457,8 +465,11 @@ def build_dataset(
         f"dataset {folder}: {task}, {len(plan)} samples, {skipped} finished, "
         f"{len(pending)} to solve"
     )
+    from predyn.optim.problem import SolverConfig
+
+    threads = SolverConfig(**options).hessian_threads
     runner: _LocalRunner | _RayRunner = (
-        _LocalRunner(progress) if address is None else _RayRunner(address, progress)
+        _LocalRunner(progress) if address is None else _RayRunner(address, progress, threads)
     )
     start = time.perf_counter()
     running: dict[str, str | None] = {}
