@@ -254,11 +254,12 @@ def predict_chain(
     The returned prediction holds the last part's problem and the joined motion; its report
     lists every part, and each part's outputs are written into a folder of its own.
 
-    With ``build_ahead``, the next part's solver is built in a child process
-    (:class:`SolverProcess`) while this part is built and solved, and the next part is solved
-    there: on two cores the whole takes the first build and the solves, not every build in
-    turn (about 70 s each for the prone parts). One build runs ahead at a time, so at most two
-    solvers are held at once (3-4 GB each for the prone parts).
+    With ``build_ahead``, the later parts' solvers are built in turn in a child process
+    (:class:`SolverProcess`) while the first part solves here, once its own solver is built
+    (builds side by side slow each other down), and the later parts are solved there: on two
+    cores the whole takes the first build and the solves, not every build in turn (about
+    60 s each for the prone parts). Three solvers are then held at once (3-4 GB each for the
+    prone parts).
     """
     parts = CHAINS[chain_name][:n_parts]
     config = replace(config or SolverConfig(), acceptable_obj_change_tol=CHAIN_OBJECTIVE_CHANGE)
@@ -311,18 +312,12 @@ def _solve_parts(
 ) -> list[Prediction]:
     """The parts of a chain solved in order (:func:`predict_chain`), up to the first failure.
 
-    Solver processes built ahead are entered into ``stack``, which ends those left unused.
+    The solver process built ahead is entered into ``stack``, which ends it.
     """
     results: list[Prediction] = []
     start_qpos: NDArray[np.float64] | None = None
-    ahead: dict[int, SolverProcess] = {}
-
-    def start_build(j: int) -> None:
-        if build_ahead and j < len(parts) and j not in ahead:
-            ahead[j] = stack.enter_context(SolverProcess(human, parts[j], target_v, config))
-
+    ahead: SolverProcess | None = None
     for i, task in enumerate(parts):
-        start_build(i + 1)
         t0 = time.perf_counter()
         progress(f"part {i + 1}/{len(parts)}: {task.description}")
         problem = PredictiveProblem(human, task, target_v, config, start_qpos=start_qpos)
@@ -349,12 +344,16 @@ def _solve_parts(
                     f"hand-overs (nodes {handover_nodes})"
                 )
             x0 = problem.initial_guess(final_qpos, waypoints)
-        if i in ahead:
+        if ahead is not None:
             progress("  solving in the process that built this part's solver ahead")
-            with ahead.pop(i) as process:
-                solution = process.solve(problem, x0)
+            solution = ahead.solve(problem, x0)
         else:
-            solution = solve(problem, x0)
+            solver = build_solver(problem)
+            if build_ahead and i == 0 and len(parts) > 1:
+                ahead = stack.enter_context(SolverProcess(human, parts[1:], target_v, config))
+                progress(f"  building the solvers of parts 2-{len(parts)} in a second process")
+            solution = solve(problem, x0, solver=solver)
+            del solver  # the first part's solver is not needed again
         progress(
             f"  {solution.status} after {solution.iterations} iterations, "
             f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 import traceback
+from collections.abc import Sequence
 from multiprocessing.connection import Connection
 from typing import Any, NamedTuple
 
@@ -243,13 +244,13 @@ def _run(
 
 
 class SolverProcess:
-    """The IPOPT solver of one task built and run in a child process, to overlap other work.
+    """IPOPT solvers of one or more tasks built and run in a child process, to overlap work.
 
     Building a solver (its exact derivatives) takes a minute or more for the prone parts, on
-    one core. Started early, a later part's build runs on the second core while this process
-    builds and solves the earlier parts; the later part is then solved in the child, which
-    sends back what IPOPT returned. The child builds its problem with the task's own start
-    posture: a solver serves every target and start posture of its problem
+    one core. Started while this process solves the first part of a chain, the child builds
+    the later parts' solvers in turn on the second core; each later part is then solved in
+    the child, which sends back what IPOPT returned. The child builds each problem with the
+    task's own start posture: a solver serves every target and start posture of its problem
     (:func:`solver_inputs`), so it can be built before the start is known.
 
     A context manager; :meth:`close` ends the child. The child is a daemon: it ends with this
@@ -259,26 +260,26 @@ class SolverProcess:
     def __init__(
         self,
         human: HumanModel,
-        task: TaskSpec,
+        tasks: Sequence[TaskSpec],
         target: NDArray[np.float64],
         config: SolverConfig,
         warm: bool = False,
     ) -> None:
-        self.task = task
+        self.tasks = tuple(tasks)
         self.warm = warm
         # Spawned, not forked: the child starts from a clean interpreter (no copied BLAS
         # threads or solver state), the same on every platform.
         context = multiprocessing.get_context("spawn")
         self._conn, child = context.Pipe()
         self._process = context.Process(
-            target=_serve_solver,
-            args=(child, human, task, np.asarray(target, dtype=float), config, warm),
-            name=f"predyn-solver-{task.name}",
+            target=_serve_solvers,
+            args=(child, human, self.tasks, np.asarray(target, dtype=float), config, warm),
+            name=f"predyn-solvers-{'-'.join(t.name for t in self.tasks)}",
             daemon=True,
         )
         self._process.start()
         child.close()
-        self._key: tuple[str, ...] | None = None
+        self._keys: list[tuple[str, ...]] | None = None
 
     def solve(
         self,
@@ -286,28 +287,30 @@ class SolverProcess:
         x0: NDArray[np.float64],
         warm: Solution | None = None,
     ) -> Solution:
-        """Solve ``problem`` (of this process's task) in the child, as :func:`solve` would.
+        """Solve ``problem`` (of one of this process's tasks) in the child, as :func:`solve`.
 
-        Waits for the child's build if it is still running. Raises :class:`ValueError` for a
-        problem the child's solver was not built for, :class:`SolverProcessDied` if the child
-        ended, and :class:`RuntimeError` with the child's traceback if it failed.
+        Waits for the child's builds if they are still running. Raises :class:`ValueError`
+        for a problem the child's solvers were not built for, :class:`SolverProcessDied` if
+        the child ended, and :class:`RuntimeError` with the child's traceback if it failed.
         """
         if (warm is not None) != self.warm:
             raise ValueError(
-                f"this process's solver is for {'warm' if self.warm else 'cold'} starts"
+                f"this process's solvers are for {'warm' if self.warm else 'cold'} starts"
             )
-        if self._key is None:
-            self._key = self._receive()  # the child's problem, once built
+        if self._keys is None:
+            self._keys = self._receive()  # once every problem is built
         key = solver_key(problem, self.warm)
-        if key != self._key:
+        if key not in self._keys:
+            names = ", ".join(t.name for t in self.tasks)
             raise ValueError(
-                f"problem of {problem.task.name} does not match the solver built for "
-                f"{self.task.name}: {key} != {self._key}"
+                f"problem of {problem.task.name} does not match the solvers built for "
+                f"{names}: {key} not in {self._keys}"
             )
-        self._conn.send(solver_inputs(problem, x0, warm))
+        self._conn.send((self._keys.index(key), solver_inputs(problem, x0, warm)))
         return _solution(problem, *self._receive())
 
     def _receive(self) -> Any:
+        names = ", ".join(t.name for t in self.tasks)
         try:
             while not self._conn.poll(1.0):
                 if not self._process.is_alive():
@@ -316,11 +319,11 @@ class SolverProcess:
         except EOFError as error:
             self._process.join(timeout=5.0)
             raise SolverProcessDied(
-                f"the solver process of {self.task.name} ended (exit code "
+                f"the solver process of {names} ended (exit code "
                 f"{self._process.exitcode}) before it answered; out of memory?"
             ) from error
         if kind == "error":
-            raise RuntimeError(f"the solver process of {self.task.name} failed:\n{value}")
+            raise RuntimeError(f"the solver process of {names} failed:\n{value}")
         return value
 
     def close(self) -> None:
@@ -345,25 +348,33 @@ class SolverProcess:
         self.close()
 
 
-def _serve_solver(
+def _serve_solvers(
     conn: Connection,
     human: HumanModel,
-    task: TaskSpec,
+    tasks: tuple[TaskSpec, ...],
     target: NDArray[np.float64],
     config: SolverConfig,
     warm: bool,
 ) -> None:
-    """The child of :class:`SolverProcess`: build, send the key, answer solves until ``None``."""
+    """The child of :class:`SolverProcess`: build, send the keys, answer solves until None.
+
+    Each task's solver is built in turn; a request is ``(index into tasks, solver inputs)``.
+    """
     try:
-        problem = PredictiveProblem(human, task, target, config)
-        solver = build_solver(problem, warm)
-        conn.send(("ok", solver_key(problem, warm)))
+        solvers, keys = [], []
+        for task in tasks:
+            problem = PredictiveProblem(human, task, target, config)
+            solvers.append(build_solver(problem, warm))
+            keys.append(solver_key(problem, warm))
+            del problem
+        conn.send(("ok", keys))
     except Exception:
         conn.send(("error", traceback.format_exc()))
         return
-    while (inputs := conn.recv()) is not None:
+    while (request := conn.recv()) is not None:
+        index, inputs = request
         try:
-            conn.send(("ok", _run(solver, inputs)))
+            conn.send(("ok", _run(solvers[index], inputs)))
         except Exception:
             conn.send(("error", traceback.format_exc()))
 

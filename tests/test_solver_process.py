@@ -57,7 +57,8 @@ def test_the_start_posture_enters_the_bounds_of_the_start_rows_not_the_solver(
 @pytest.fixture(scope="module")
 def going_prone_2_process(human):
     config = SolverConfig(**COARSE, max_iter=8)
-    with SolverProcess(human, GOING_PRONE_2, np.array(AIM_PRONE.default_target), config) as p:
+    target = np.array(AIM_PRONE.default_target)
+    with SolverProcess(human, [GOING_PRONE_2, AIM_PRONE], target, config) as p:
         yield p, config
 
 
@@ -66,8 +67,9 @@ def test_a_solver_built_ahead_in_a_child_solves_as_one_built_here(
     human, kneeling_start, going_prone_2_process
 ):
     """Built in the child before the start posture is known (from the task's standing
-    start), the solver takes IPOPT through the same iterates as one built for the actual
-    start in this process: same status, iterations and decision vector."""
+    start, after the solver of another part), the solver takes IPOPT through the same
+    iterates as one built for the actual start in this process: same status, iterations and
+    decision vector."""
     process, config = going_prone_2_process
     target = np.array(AIM_PRONE.default_target)
     problem = PredictiveProblem(human, GOING_PRONE_2, target, config, start_qpos=kneeling_start)
@@ -79,8 +81,11 @@ def test_a_solver_built_ahead_in_a_child_solves_as_one_built_here(
     np.testing.assert_array_equal(ahead.x, here.x)
     np.testing.assert_array_equal(ahead.lam_g, here.lam_g)
     assert ahead.max_violation == here.max_violation
-    # The child goes on serving; a problem its solver was not built for is refused.
+    # The child goes on serving, its second solver too; a problem it has no solver for is
+    # refused.
     np.testing.assert_array_equal(process.solve(problem, x0).x, here.x)
+    aim_prone = PredictiveProblem(human, AIM_PRONE, target, config, start_qpos=kneeling_start)
+    assert process.solve(aim_prone, aim_prone.initial_guess(kneeling_start)).iterations == 8
     other = PredictiveProblem(human, AIM, np.array(AIM.default_target), config)
     with pytest.raises(ValueError, match="does not match"):
         process.solve(other, other.initial_guess(human.standing_qpos()))
@@ -90,7 +95,7 @@ def test_a_solver_built_ahead_in_a_child_solves_as_one_built_here(
 
 def test_a_child_that_ended_is_reported_not_waited_for(human):
     """A killed child (out of memory, say) raises at once instead of hanging the caller."""
-    process = SolverProcess(human, AIM, np.array(AIM.default_target), SolverConfig(**COARSE))
+    process = SolverProcess(human, [AIM], np.array(AIM.default_target), SolverConfig(**COARSE))
     process._process.kill()
     problem = PredictiveProblem(human, AIM, np.array(AIM.default_target), SolverConfig(**COARSE))
     with pytest.raises(SolverProcessDied, match="ended"):
