@@ -10,7 +10,7 @@ to the seed's (about 30 degrees standing, 42 kneeling) and the field manual's (4
 With ``--zmp``, the same task is solved with the ZMP method too (sec. 4.6) and the ratio of
 the two efforts and the ZMP method's NCM violations are printed (the seed's chapter 9
 comparison, on our own motion). ``prone`` (stand, go prone, aim while prone: three problems in
-a row) is solved cold only, each later part's solver built ahead on the second core: the
+a row) is solved cold only, the later parts' solvers built ahead on the second core: the
 progress with its clock, the time of each part and of the whole against the goal of 15
 minutes, and the natural point of aim (body line to target line, seed ~54 deg).
 """

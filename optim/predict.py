@@ -126,8 +126,8 @@ def predict(
     added; the one used goes last in the mapping's order, so dropping the first entries drops
     the least recently used.
 
-    ``build_ahead``: for a chained task, build each later part's solver in a child process
-    while the part before it solves (:func:`predict_chain`).
+    ``build_ahead``: for a chained task, build the later parts' solvers in a child process
+    while the first part solves (:func:`predict_chain`).
     """
     if task_name in CHAINS:
         return predict_chain(

@@ -321,9 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-build-ahead",
         dest="build_ahead",
         action="store_false",
-        help="prone: build each part's solver in turn in this process, instead of the next "
-        "part's in a second process while a part solves (that needs two cores and room for "
-        "two solvers: 3-4 GB each)",
+        help="prone: build each part's solver in turn in this process, instead of the later "
+        "parts' in a second process while the first part solves (that needs two cores and "
+        "room for three solvers: 3-4 GB each)",
     )
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/solve", help="output folder")
