@@ -265,10 +265,7 @@ def predict_chain(
     config = replace(config or SolverConfig(), acceptable_obj_change_tol=CHAIN_OBJECTIVE_CHANGE)
     target_v = np.asarray(parts[-1].default_target if target is None else target, dtype=float)
     check_target(parts[-1], target_v)
-    with ExitStack() as stack:
-        results = _solve_parts(
-            parts, human, target_v, config, out, progress, guesses, build_ahead, stack
-        )
+    results = _solve_parts(parts, human, target_v, config, out, progress, guesses, build_ahead)
     solutions = [r.solution for r in results]
     joined = join_solutions(solutions)
     figures = join_figures(
@@ -308,66 +305,67 @@ def _solve_parts(
     progress: Callable[[str], object],
     guesses: Sequence[tuple[PredictiveProblem, Solution]],
     build_ahead: bool,
-    stack: ExitStack,
 ) -> list[Prediction]:
     """The parts of a chain solved in order (:func:`predict_chain`), up to the first failure.
 
-    The solver process built ahead is entered into ``stack``, which ends it.
+    The solver process built ahead ends with the last part, or with an error.
     """
     results: list[Prediction] = []
     start_qpos: NDArray[np.float64] | None = None
     ahead: SolverProcess | None = None
-    for i, task in enumerate(parts):
-        t0 = time.perf_counter()
-        progress(f"part {i + 1}/{len(parts)}: {task.description}")
-        problem = PredictiveProblem(human, task, target_v, config, start_qpos=start_qpos)
-        progress(
-            f"  {problem.x.shape[0]} variables, {problem.g.shape[0]} constraints, "
-            f"{problem.grid.n_nodes} nodes ({time.perf_counter() - t0:.1f} s)"
-        )
-        # The inverse-kinematics end posture keeps the feet where the standing start has them
-        # (they stay down from the start); a freely solved final posture would move them.
-        if i < len(guesses):
-            other, other_solution = guesses[i]
-            x0 = problem.pack(*other.unpack(other_solution.x))
-            if problem.config.contact == "zmp" and other.config.contact != "zmp":
-                # Its motion with the ZMP method's wrenches: a point of the ZMP rows.
-                x0 = zmp_guess(problem, x0)
-        else:
-            final_qpos = chain_guess(human, task, target_v, start_qpos)
-            waypoints: dict[int, NDArray[np.float64]] = {}
-            handover_nodes = [k for k, _, _ in problem.handovers()]
-            if handover_nodes and start_qpos is not None:
-                waypoints = projected_guess(human, problem, final_qpos, start_qpos)
-                progress(
-                    "  guess: every node on its contacts, both hands on the rifle at the "
-                    f"hand-overs (nodes {handover_nodes})"
-                )
-            x0 = problem.initial_guess(final_qpos, waypoints)
-        if ahead is not None:
-            progress("  solving in the process that built this part's solver ahead")
-            solution = ahead.solve(problem, x0)
-        else:
-            solver = build_solver(problem)
-            if build_ahead and i == 0 and len(parts) > 1:
-                ahead = stack.enter_context(SolverProcess(human, parts[1:], target_v, config))
-                progress(f"  building the solvers of parts 2-{len(parts)} in a second process")
-            solution = solve(problem, x0, solver=solver)
-            del solver  # the first part's solver is not needed again
-        progress(
-            f"  {solution.status} after {solution.iterations} iterations, "
-            f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
-        )
-        figures = contact_figures(problem, solution)
-        report = build_report(problem, solution, figures)
-        part_paths: dict[str, Path] = {}
-        if out is not None:
-            part_paths = write_outputs(problem, solution, figures, report, out / task.name)
-        results.append(Prediction(problem, solution, figures, report, part_paths))
-        if not solution.success:
-            progress(f"  part {task.name} failed: the parts after it are not solved")
-            break
-        start_qpos = solution.qpos[-1]
+    with ExitStack() as stack:
+        for i, task in enumerate(parts):
+            t0 = time.perf_counter()
+            progress(f"part {i + 1}/{len(parts)}: {task.description}")
+            problem = PredictiveProblem(human, task, target_v, config, start_qpos=start_qpos)
+            progress(
+                f"  {problem.x.shape[0]} variables, {problem.g.shape[0]} constraints, "
+                f"{problem.grid.n_nodes} nodes ({time.perf_counter() - t0:.1f} s)"
+            )
+            # The inverse-kinematics end posture keeps the feet where the standing start has them
+            # (they stay down from the start); a freely solved final posture would move them.
+            if i < len(guesses):
+                other, other_solution = guesses[i]
+                x0 = problem.pack(*other.unpack(other_solution.x))
+                if problem.config.contact == "zmp" and other.config.contact != "zmp":
+                    # Its motion with the ZMP method's wrenches: a point of the ZMP rows.
+                    x0 = zmp_guess(problem, x0)
+            else:
+                final_qpos = chain_guess(human, task, target_v, start_qpos)
+                waypoints: dict[int, NDArray[np.float64]] = {}
+                handover_nodes = [k for k, _, _ in problem.handovers()]
+                if handover_nodes and start_qpos is not None:
+                    waypoints = projected_guess(human, problem, final_qpos, start_qpos)
+                    progress(
+                        "  guess: every node on its contacts, both hands on the rifle at the "
+                        f"hand-overs (nodes {handover_nodes})"
+                    )
+                x0 = problem.initial_guess(final_qpos, waypoints)
+            if ahead is not None:
+                progress("  solving in the process that built this part's solver ahead")
+                solution = ahead.solve(problem, x0)
+            else:
+                solver = build_solver(problem)
+                if build_ahead and i == 0 and len(parts) > 1:
+                    ahead = stack.enter_context(SolverProcess(human, parts[1:], target_v, config))
+                    later = "part 2" if len(parts) == 2 else f"parts 2-{len(parts)}"
+                    progress(f"  building the solvers of {later} in a second process")
+                solution = solve(problem, x0, solver=solver)
+                del solver  # the first part's solver is not needed again
+            progress(
+                f"  {solution.status} after {solution.iterations} iterations, "
+                f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
+            )
+            figures = contact_figures(problem, solution)
+            report = build_report(problem, solution, figures)
+            part_paths: dict[str, Path] = {}
+            if out is not None:
+                part_paths = write_outputs(problem, solution, figures, report, out / task.name)
+            results.append(Prediction(problem, solution, figures, report, part_paths))
+            if not solution.success:
+                progress(f"  part {task.name} failed: the parts after it are not solved")
+                break
+            start_qpos = solution.qpos[-1]
     return results
 
 

@@ -366,7 +366,6 @@ def _serve_solvers(
             problem = PredictiveProblem(human, task, target, config)
             solvers.append(build_solver(problem, warm))
             keys.append(solver_key(problem, warm))
-            del problem
         conn.send(("ok", keys))
     except Exception:
         conn.send(("error", traceback.format_exc()))

@@ -29,8 +29,8 @@ from predyn.envs.human.avatar import (
     load_avatar,
 )
 from predyn.envs.human.rifle import RIFLES, InvalidRifle, Rifle
-from predyn.rl.cli import _positive_int
 from predyn.rl.cli import add_subcommands as add_rl_subcommands
+from predyn.rl.cli import positive_int
 
 
 def _add_avatar_arguments(parser: argparse.ArgumentParser) -> None:
@@ -311,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no IPOPT iteration log")
     p.add_argument(
         "--hessian-threads",
-        type=_positive_int,
+        type=positive_int,
         default=1,
         metavar="N",
         help="threads evaluating the exact Hessian, each over a run of time nodes (2: about "

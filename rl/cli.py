@@ -28,7 +28,8 @@ def _error(command: str, err: Exception) -> int:
     return 2
 
 
-def _positive_int(value: str) -> int:
+def positive_int(value: str) -> int:
+    """An argparse type: a whole number of at least 1, else a message saying so."""
     try:
         number = int(value)
     except ValueError:
@@ -164,11 +165,11 @@ def add_subcommands(subparsers: Any) -> None:
     which.add_argument(
         "--grid",
         nargs=3,
-        type=_positive_int,
+        type=positive_int,
         metavar=("NX", "NY", "NZ"),
         help="targets on a grid of the box, points per axis (default: 3 3 1)",
     )
-    which.add_argument("--samples", type=_positive_int, help="random targets in the box")
+    which.add_argument("--samples", type=positive_int, help="random targets in the box")
     p.add_argument(
         "--low", nargs=3, type=float, metavar=("X", "Y", "Z"), help="box corner, m"
     )
@@ -188,14 +189,14 @@ def add_subcommands(subparsers: Any) -> None:
         "drawn per random target (default: santos)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the random sample")
-    p.add_argument("--nodes", type=_positive_int, help="time nodes (default: the task's)")
+    p.add_argument("--nodes", type=positive_int, help="time nodes (default: the task's)")
     p.add_argument(
-        "--control", type=_positive_int, help="B-spline control points (default: the task's)"
+        "--control", type=positive_int, help="B-spline control points (default: the task's)"
     )
-    p.add_argument("--max-iter", type=_positive_int, default=1500, help="IPOPT iteration limit")
+    p.add_argument("--max-iter", type=positive_int, default=1500, help="IPOPT iteration limit")
     p.add_argument(
         "--hessian-threads",
-        type=_positive_int,
+        type=positive_int,
         metavar="N",
         help="threads per solve evaluating the exact Hessian (default 1; on Ray each solve "
         "asks for this many CPUs)",
@@ -226,9 +227,9 @@ def add_subcommands(subparsers: Any) -> None:
         metavar="PATH",
         help="reference .npz files, solve output folders or dataset folders",
     )
-    p.add_argument("--timesteps", type=_positive_int, help="total environment steps")
+    p.add_argument("--timesteps", type=positive_int, help="total environment steps")
     p.add_argument("--seed", type=int, help="seed")
-    p.add_argument("--envs", type=_positive_int, help="environments stepped together")
+    p.add_argument("--envs", type=positive_int, help="environments stepped together")
     p.add_argument(
         "--bc-episodes",
         type=int,
