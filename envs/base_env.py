@@ -166,13 +166,6 @@ def _support_polygon(areas: Sequence[ContactArea]) -> tuple[FloatArray, FloatArr
     return np.array(normals), np.array(offsets)
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Cross product of two 3-vectors (without ``numpy.cross``'s per-call overhead)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
     """Base class of the predyn task environments (see a task's class for the user manual)."""
 
@@ -207,9 +200,14 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         self.observation_structure = self._observation_structure()
         size = sum(self.observation_structure.values())
+        self._obs_size = size
+        self._obs_slices = self.observation_slices
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float64)
         self.target = np.asarray(self._default_target(), dtype=float)
         self.time_s = 0.0
+        self._phase_time = math.nan  # the time of _phase_now (NaN: none yet)
+        self._phase_now = 0
+        self._step_aim_error_rad = math.nan  # aim error after the last step (reward and info)
         self.step_count = 0
         self.contact_seconds = 0.0
         self.step_seconds = 0.0
@@ -225,7 +223,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         # tuple holds the areas, so their identities cannot be reused by new objects.
         self._active_areas: tuple[ContactArea, ...] = ()
         self._margin_about = np.zeros(3)
-        self._hull = (np.zeros((0, 2)), np.zeros(0))
+        self._margin_about_list = [0.0, 0.0, 0.0]
+        self._hull: list[tuple[float, float, float]] = []  # support polygon's edges
         self._area_spread_m = 0.0
         self._areas_changed = True
         self._avatar_obs = self._avatar_features()
@@ -417,11 +416,15 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
     @property
     def phase(self) -> int:
         """Index of the contact phase now (the last one after the task's duration)."""
-        share = min(self.task_share, 1.0)
-        for i, p in enumerate(self.task.phases):
-            if p.start <= share < p.end:
-                return i
-        return len(self.task.phases) - 1
+        if self._phase_time != self.time_s:  # computed once per step
+            share = min(self.task_share, 1.0)
+            self._phase_now = len(self.task.phases) - 1
+            for i, p in enumerate(self.task.phases):
+                if p.start <= share < p.end:
+                    self._phase_now = i
+                    break
+            self._phase_time = self.time_s
+        return self._phase_now
 
     @property
     def scheduled_areas(self) -> NDArray[np.bool_]:
@@ -522,28 +525,30 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         d = self.data
         rot = self.root_rotation
         root = self.root_position
-        phase = np.zeros(len(self.task.phases))
+        obs = np.empty(self._obs_size)
+        sl = self._obs_slices
+        obs[sl["root_height"]] = root[2]
+        obs[sl["gravity"]] = rot[2]
+        obs[sl["gravity"]] *= -1.0  # world down (0, 0, -1) in the pelvis frame
+        np.matmul(d.qvel[:3], rot, out=obs[sl["root_linear_velocity"]])
+        obs[sl["root_angular_velocity"]] = d.qvel[3:6]
+        obs[sl["joint_angles"]] = d.qpos[7:]
+        obs[sl["joint_velocities"]] = d.qvel[6:]
+        ee = obs[sl["end_effectors"]].reshape(-1, 3)
+        np.matmul(d.site_xpos[self.ee_sites] - root, rot, out=ee)
+        np.matmul(self.com_position - root, rot, out=obs[sl["com"]])
+        np.matmul(self.com_velocity, rot, out=obs[sl["com_velocity"]])
+        obs[sl["area_heights"]] = self.area_heights
+        obs[sl["task_share"]] = self.task_share
+        phase = obs[sl["phase"]]
+        phase[:] = 0.0
         phase[self.phase] = 1.0
-        parts = [
-            [root[2]],
-            -rot[2],  # world down (0, 0, -1) in the pelvis frame
-            d.qvel[:3] @ rot,
-            d.qvel[3:6],
-            d.qpos[7:],
-            d.qvel[6:],
-            ((d.site_xpos[self.ee_sites] - root) @ rot).ravel(),
-            (self.com_position - root) @ rot,
-            self.com_velocity @ rot,
-            self.area_heights,
-            [self.task_share],
-            phase,
-            self.scheduled_areas.astype(float),
-            (self.target - d.site_xpos[self.eye_site]) @ rot,
-        ]
+        obs[sl["scheduled_areas"]] = self._phase_areas[self.phase]
+        np.matmul(self.target - d.site_xpos[self.eye_site], rot, out=obs[sl["target"]])
         if self.reference is not None:
-            parts.append(self._reference_observation())
-        parts.append(self._avatar_obs)
-        return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
+            obs[sl["reference"]] = self._reference_observation()
+        obs[sl["avatar"]] = self._avatar_obs
+        return obs
 
     # --------------------------------------------------------------------- contact work
     def _contact_areas(self, active: NDArray[np.bool_]) -> tuple[ContactArea, ...]:
@@ -558,15 +563,16 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         d = self.data
         kept: dict[int, tuple[ContactArea, tuple[float, ...]]] = {}
         changed = False
-        for i in np.flatnonzero(active).tolist():
-            s = int(self.area_sites[i])
-            frame = d.site_xmat[s].tolist()  # row-major 3 x 3: frame[:, 0] is (0, 3, 6)
+        on = np.flatnonzero(active)
+        sites = self.area_sites[on]
+        frames = d.site_xmat[sites].tolist()  # row-major 3 x 3: frame[:, 0] is (0, 3, 6)
+        positions = d.site_xpos[sites].tolist()
+        for i, frame, (cx, cy, cz) in zip(on.tolist(), frames, positions, strict=True):
             ax, ay = frame[0], frame[3]
             if ax * ax + ay * ay < 1e-6:
                 ax, ay = frame[1], frame[4]
             norm = math.sqrt(ax * ax + ay * ay)
             ax, ay = ax / norm, ay / norm
-            cx, cy, cz = d.site_xpos[s].tolist()
             fixed = self._fixed_areas.get(i)
             if fixed is not None:
                 ox, oy, oz, e1x, e1y = fixed[1]  # the area's centre and heading, as floats
@@ -587,8 +593,10 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             self._active_areas = areas
             centers = [a.center.tolist() for a in areas]
             n = len(centers)
-            self._margin_about = np.array([sum(c[j] for c in centers) / n for j in range(3)])
-            self._hull = _support_polygon(areas)
+            self._margin_about_list = [sum(c[j] for c in centers) / n for j in range(3)]
+            self._margin_about = np.array(self._margin_about_list)
+            normals, offsets = _support_polygon(areas)
+            self._hull = [(*n, o) for n, o in zip(normals.tolist(), offsets.tolist(), strict=True)]
             heights = [c[2] for c in centers]
             self._area_spread_m = max(heights) - min(heights)
         # The same tuple while nothing changed: the contact solvers' caches see it at once.
@@ -606,13 +614,15 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         prove infeasibility. ``inf`` when the ground would have to pull, 0 when inside (or
         within :data:`ZMP_SLACK_M`, left to the QP).
         """
-        fz = -float(ige_about[2])
+        _, _, fz, mx, my, _ = ige_about.tolist()
+        fz = -fz
         if fz <= 0.0:
             return math.inf
-        zx = float(about[0]) + float(ige_about[4]) / fz
-        zy = float(about[1]) - float(ige_about[3]) / fz
-        normals, offsets = self._hull  # of these areas (set by _contact_areas)
-        outside = float((normals[:, 0] * zx + normals[:, 1] * zy - offsets).max())
+        px, py, _ = about.tolist()
+        zx = px + my / fz
+        zy = py - mx / fz
+        # The edges' outward normals and offsets of these areas (set by _contact_areas).
+        outside = max(nx * zx + ny * zy - offset for nx, ny, offset in self._hull)
         # Areas at different heights: friction forces there move the ZMP by up to mu dz.
         slack = ZMP_SLACK_M + GROUND_MU * self._area_spread_m
         return outside if outside > slack else 0.0
@@ -660,17 +670,21 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         mujoco.mj_mulM(m, d, self._tau_free, self._qacc)
         self._tau_free += d.qfrc_bias
         tau_free = self._tau_free
-        rot = self.root_rotation
-        root = self.root_position
         com = self.com_position.copy()
-        force = tau_free[:3].copy()  # net contact force needed, world
-        moment = rot @ tau_free[3:6] + _cross(root - com, force)  # about the CoM, world
-        ige = -np.concatenate([force, moment])
-        scheduled = self.scheduled_areas
+        # The IGE wrench about the CoM, world: minus the net contact force needed
+        # (tau_free[:3]) and minus its moment, tau_free[3:6] turned into the world plus the
+        # moment of the force applied at the pelvis origin (written in floats: every step).
+        fx, fy, fz = tau_free[:3].tolist()
+        mx, my, mz = (self.root_rotation @ tau_free[3:6]).tolist()
+        cx, cy, cz = com.tolist()
+        rx, ry, rz = self.root_position.tolist()
+        ax, ay, az = rx - cx, ry - cy, rz - cz
+        mx, my, mz = mx + (ay * fz - az * fy), my + (az * fx - ax * fz), mz + (ax * fy - ay * fx)
+        ige = np.array([-fx, -fy, -fz, -mx, -my, -mz])
+        scheduled = self._phase_areas[self.phase].copy()
         touching = self.touching_areas
         active = scheduled & touching
-        n_areas = len(self.area_names)
-        wrenches = np.zeros((n_areas, 6))
+        wrenches = np.zeros((len(self.area_names), 6))
         areas: tuple[ContactArea, ...] = ()
         about = com
         ige_about = ige
@@ -678,15 +692,28 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         if not active.any():
             tau = tau_free[6:].copy()
             margins = np.full(10, -np.inf)
-            violation = float(np.linalg.norm(force))
+            violation = float(np.linalg.norm(tau_free[:3]))
             feasible = False
         else:
             areas = self._contact_areas(active)
             # Margins about a ground point (the mean area centre): moment margins do not
             # depend on it, and a force perturbation acting on the ground measures slipping.
             about = self._margin_about
-            ige_about = ige.copy()
-            ige_about[3:] += _cross(com - about, ige[:3])
+            # ige_about = ige with the moment moved: + (com - about) x F_ige.
+            ax, ay, az = self._margin_about_list
+            ax, ay, az = cx - ax, cy - ay, cz - az
+            fx, fy, fz = -fx, -fy, -fz
+            mx, my, mz = -mx, -my, -mz
+            ige_about = np.array(
+                [
+                    fx,
+                    fy,
+                    fz,
+                    mx + (ay * fz - az * fy),
+                    my + (az * fx - ax * fz),
+                    mz + (ax * fy - ay * fx),
+                ]
+            )
             excess = self._support_excess(areas, ige_about, about)
             if excess > 0.0:
                 return self._unsupported(
@@ -767,7 +794,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             terms["end_effector"] = rewards.end_effector_reward(sim, ref, cfg.end_effector_k)
             terms["com"] = rewards.com_reward(sim, ref, cfg.com_k)
         if self.task.aim:
-            terms["aim"] = rewards.exp_kernel(self.aim_error_rad, cfg.aim_k)
+            terms["aim"] = rewards.exp_kernel(self._step_aim_error_rad, cfg.aim_k)
         terms["contacts"] = rewards.contact_share(c.scheduled, c.touching)
         terms["effort"] = rewards.dynamic_effort(c.tau)
         terms["discomfort"] = rewards.joint_discomfort(
@@ -860,6 +887,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         else:
             self._last_contact = self._contact_analysis(qvel_before)
         self.contact_seconds += time.perf_counter() - contact_start
+        self._step_aim_error_rad = self.aim_error_rad
         terms = self._reward_terms()
         weighted = self._weighted(terms)
         reward = float(sum(weighted.values()))
@@ -880,7 +908,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
                 "ncm_feasible": c.feasible,
                 "repartition_objective": c.objective,
                 "ncm_violation_n": c.violation,
-                "aim_error_deg": math.degrees(self.aim_error_rad),
+                "aim_error_deg": math.degrees(self._step_aim_error_rad),
                 "forbidden_contact": forbidden,
                 "tracking_lost": lost,
                 "unstable": unstable,

@@ -356,7 +356,7 @@ class _MarginLP:
                 # element computed two ways disagrees. HiGHS decides.
                 return False
             row = binv[p] / pivot
-            binv -= np.outer(entering, row)
+            binv -= entering[:, None] * row
             binv[p] = row
             basis[p] = j
             vertex = (binv @ rhs).tolist()

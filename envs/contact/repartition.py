@@ -496,15 +496,18 @@ def repartition(
     local = x * struct.scale
     local *= force_scale
     wrenches = np.matmul(local.reshape(struct.n, 2, 3), struct.rotations_t).reshape(struct.n, 6)
-    res_f = scaled_res[:3] * force_scale
-    res_m = scaled_res[3:] * (force_scale * struct.length) - _cross(
-        np.array([ax - rx, ay - ry, az - rz]), res_f
-    )
+    # The residual in N and N m, its moment about ``about``: M_about = M_ref - (about - ref) x F.
+    sx, sy, sz, sm, sn, so = scaled_res.tolist()
+    fx, fy, fz = sx * force_scale, sy * force_scale, sz * force_scale
+    k = force_scale * struct.length
+    dx, dy, dz = ax - rx, ay - ry, az - rz
+    residual = [fx, fy, fz, sm * k - (dy * fz - dz * fy), sn * k - (dz * fx - dx * fz)]
+    residual.append(so * k - (dx * fy - dy * fx))
     return Repartition(
         wrenches=wrenches,
         feasible=bool(feasible),
         violation=0.0 if feasible else violation,
-        residual=np.concatenate([res_f, res_m]),
+        residual=np.array(residual),
         length_scale=struct.length_now,
         objective=objective,
         status=status,
@@ -1224,14 +1227,13 @@ def _daqp_solve(
     if flag != _DAQP_OPTIMAL:
         return flag, None
     nu = info["lam"]  # P x + q + A^T nu = 0, nu <= 0 on active area rows (as in the maps)
-    active = np.flatnonzero(nu[6:] != 0.0)
+    active = np.flatnonzero(nu[6:])
     rows = a @ x
+    # One vector of the equalities' residuals: stationarity, balance, the active area rows.
+    residual = np.concatenate((p @ x + q + a.T @ nu, rows[:6] - rhs, rows[6:][active]))
     scale = 1.0 + max(1.0, float(np.abs(q).max()), float(np.abs(rhs).max()))
-    stationarity = p @ x + q + a.T @ nu
     if not (
-        float(np.abs(stationarity).max()) <= 1e-9 * scale  # also catches NaN
-        and float(np.abs(rows[:6] - rhs).max()) <= 1e-9 * scale
-        and (not len(active) or float(np.abs(rows[6:][active]).max()) <= 1e-9 * scale)
+        float(np.abs(residual).max()) <= 1e-9 * scale  # also catches NaN
         and _kkt_signs_hold(rows[6:], nu)
     ):
         return flag, None
