@@ -82,6 +82,8 @@ MANUAL = """
     com              0.1       ``exp(-10 err^2)``, centre of mass, m
     aim              0.3       ``exp(-err^2 / (5 deg)^2)``, aim error of the sight line
                                (aiming tasks only)
+    aim_fine         0         ``exp(-err^2 / (1 deg)^2)``: the same error within a degree
+                               (a policy fine-tuned for precision weighs it)
     contacts         0.2       share of the scheduled contact areas touching the ground
     effort           -5e-5     ``sum tau_j^2`` (N^2 m^2) of the realised motion with the
                                contact wrenches re-partitioned by OSQP under NCM (sec. 9.3)

@@ -795,6 +795,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             terms["com"] = rewards.com_reward(sim, ref, cfg.com_k)
         if self.task.aim:
             terms["aim"] = rewards.exp_kernel(self._step_aim_error_rad, cfg.aim_k)
+            terms["aim_fine"] = rewards.exp_kernel(self._step_aim_error_rad, cfg.aim_fine_k)
         terms["contacts"] = rewards.contact_share(c.scheduled, c.touching)
         terms["effort"] = rewards.dynamic_effort(c.tau)
         terms["discomfort"] = rewards.joint_discomfort(

@@ -41,6 +41,7 @@ IMITATION_TERMS: tuple[str, ...] = ("pose", "velocity", "end_effector", "com")
 REWARD_TERMS: tuple[str, ...] = (
     *IMITATION_TERMS,
     "aim",
+    "aim_fine",
     "contacts",
     "effort",
     "discomfort",
@@ -58,6 +59,7 @@ DEFAULT_REWARD_SCALES: Mapping[str, float] = MappingProxyType(
         "end_effector": 0.15,
         "com": 0.1,
         "aim": 0.3,
+        "aim_fine": 0.0,
         "contacts": 0.2,
         "effort": -5e-5,
         "discomfort": -2e-5,
@@ -90,6 +92,9 @@ class RewardConfig:
     """Same for the centre of mass, 1/m^2."""
     aim_k: float = 1.0 / math.radians(5.0) ** 2
     """Same for the aim error of the sight line, 1/rad^2 (half weight at about 4.2 deg)."""
+    aim_fine_k: float = 1.0 / math.radians(1.0) ** 2
+    """Same for the ``aim_fine`` term, 1/rad^2 (half weight at about 0.83 deg): the precision
+    that ``aim`` leaves unrewarded (``exp(-0.04) = 0.96`` at 1 deg)."""
     discomfort_k: int = 5
     """Exponent ``k`` of the joint discomfort ``((4q - 2(u + l)) / (u - l))^(2k)``, eq. 5.11.1."""
     margin_clip: float = 1.0

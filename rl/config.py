@@ -128,6 +128,11 @@ class TrainConfig:
     policy is computed."""
     torch_threads: int = 1
     """Threads of torch (small MLPs on a shared 2-core machine: 1)."""
+    init_policy: str | None = None
+    """A trained ``policy.zip`` to start from (fine-tuning: its networks and observation
+    normaliser, the action noise reset to ``ppo.log_std_init``; no behaviour cloning). It must
+    have been trained on the same task's observations and ``ppo.net_arch``. ``None``: new
+    networks."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO hyperparameters."""
     bc: BCConfig = field(default_factory=BCConfig)
@@ -263,6 +268,8 @@ def _check(config: TrainConfig) -> TrainConfig:
         raise InvalidTrainConfig("ppo.net_arch: give one or more layer widths >= 1")
     if not config.avatars:
         raise InvalidTrainConfig("avatars: give at least one avatar")
+    if config.init_policy is not None and not Path(config.init_policy).is_file():
+        raise InvalidTrainConfig(f"init_policy: {config.init_policy} is not a policy file")
     return config
 
 

@@ -372,6 +372,30 @@ def policy_kwargs(config: TrainConfig, mean: list[float], std: list[float]) -> d
     }
 
 
+def _initial_policy(config: TrainConfig, vec: DummyVecEnv) -> PPO:
+    """The policy of ``config.init_policy``, checked against this run's spaces and layers."""
+    assert config.init_policy is not None
+    policy = PPO.load(config.init_policy, device="cpu")
+    spaces = (policy.observation_space.shape, policy.action_space.shape)
+    if spaces != (vec.observation_space.shape, vec.action_space.shape):
+        raise InvalidTrainConfig(
+            f"init_policy: {config.init_policy} observes {spaces[0]} and acts {spaces[1]}; this "
+            f"run's environment observes {vec.observation_space.shape} and acts "
+            f"{vec.action_space.shape} (another task, or observe_reference differs)"
+        )
+    layers = [
+        layer.out_features
+        for layer in policy.policy.mlp_extractor.policy_net
+        if isinstance(layer, nn.Linear)
+    ]
+    if tuple(layers) != tuple(config.ppo.net_arch):
+        raise InvalidTrainConfig(
+            f"init_policy: {config.init_policy} has layers {layers}, this run ppo.net_arch "
+            f"{list(config.ppo.net_arch)}"
+        )
+    return policy
+
+
 def train(
     config: TrainConfig,
     out: str | Path,
@@ -403,11 +427,18 @@ def train(
     vec.seed(config.seed)
     tensorboard = str(out / "tb")
     bc_figures = None
+    start_from = None
     if checkpoint is not None:
         progress(f"resuming from {checkpoint}")
         model = PPO.load(checkpoint, env=vec, device="cpu", tensorboard_log=tensorboard)
     else:
-        mean, std, initial_action = observation_statistics(config, scenarios)
+        if config.init_policy is not None:
+            start_from = _initial_policy(config, vec)
+            normalizer = cast(ObservationNormalizer, start_from.policy.features_extractor)
+            mean, std = normalizer.mean.tolist(), normalizer.std.tolist()
+            initial_action = None
+        else:
+            mean, std, initial_action = observation_statistics(config, scenarios)
         p = config.ppo
         model = PPO(
             "MlpPolicy",
@@ -429,11 +460,16 @@ def train(
             device="cpu",
             verbose=0,
         )
-        if config.ppo.initial_action == "reference":
+        if start_from is not None:
+            progress(f"starting from the networks of {config.init_policy}")
+            model.policy.load_state_dict(start_from.policy.state_dict())
+            with torch.no_grad():
+                cast(torch.Tensor, model.policy.log_std).fill_(p.log_std_init)
+        elif config.ppo.initial_action == "reference":
             with torch.no_grad():
                 action_net = cast(nn.Linear, model.policy.action_net)
                 action_net.bias.copy_(torch.as_tensor(initial_action))
-        if config.bc.episodes > 0:
+        if config.bc.episodes > 0 and start_from is None:
             bc_figures = behaviour_cloning(model, config, scenarios, progress)
     remaining = config.total_timesteps - model.num_timesteps
     log = EpisodeLog(out / "episodes.csv", progress, every=max(config.total_timesteps // 10, 1))

@@ -90,6 +90,30 @@ def test_reward_is_sum_of_info_terms(env_id):
     assert scales["alive"] == 0.3 and scales["pose"] == DEFAULT_REWARD_SCALES["pose"]
 
 
+def test_aim_terms_are_kernels_of_the_step_aim_error():
+    """The aim terms are kernels of the info's aim error, 5 and 1 deg wide (fine: 0 by default)."""
+    env = gym.make("predyn/Aim-v0", reward_scales={"aim_fine": 2.0})
+    env.reset(seed=1)
+    env.action_space.seed(1)
+    cfg = env.unwrapped.config.reward
+    fine_seen = []
+    for _ in range(30):
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        err = math.radians(info["aim_error_deg"])
+        terms = info["terms"]
+        assert math.isclose(terms["aim"], math.exp(-err * err / math.radians(5.0) ** 2))
+        assert math.isclose(terms["aim_fine"], math.exp(-err * err / math.radians(1.0) ** 2))
+        assert terms["aim_fine"] <= terms["aim"]
+        assert math.isclose(info["reward_aim_fine"], 2.0 * terms["aim_fine"])
+        fine_seen.append(terms["aim_fine"])
+        if terminated or truncated:
+            env.reset()
+    assert cfg.scales["aim_fine"] == 2.0 and DEFAULT_REWARD_SCALES["aim_fine"] == 0.0
+    prone = gym.make("predyn/Prone-v0")
+    prone.reset(seed=0)
+    assert "aim_fine" not in prone.step(prone.action_space.sample())[4]["terms"]  # no aim task
+
+
 def _hold_action(env):
     """PD targets at the current joint angles: hold the posture."""
     u = env.unwrapped

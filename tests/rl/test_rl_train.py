@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from conftest import tiny_config
+import torch
+from conftest import TINY_PPO, tiny_config
 
 from predyn.rl.config import (
     InvalidTrainConfig,
@@ -50,6 +51,7 @@ def test_named_configs_load_and_override_defaults():
         ({"task": "swim"}, "task: 'swim' is not allowed; tasks: aim, kneel, prone"),
         ({"ppo.n_steps": 0}, "ppo.n_steps: 0 is not allowed"),
         ({"ppo": 3}, "ppo: expected a mapping"),
+        ({"init_policy": "nowhere/policy.zip"}, "init_policy: nowhere/policy.zip is not a policy"),
     ],
 )
 def test_bad_options_name_the_key_and_what_is_allowed(overrides, words):
@@ -129,6 +131,33 @@ def test_checkpoints_logs_and_resume(tmp_path, tiny_run, training_reference):
     assert len(rows_after) > rows_before and int(rows_after[-1]["timesteps"]) > 512
     with pytest.raises(InvalidTrainConfig, match="other seed"):
         train(tiny_config(training_reference, total_timesteps=2048, seed=7), resumed_dir)
+
+
+@pytest.mark.slow
+def test_fine_tuning_starts_from_the_given_policy(tmp_path, tiny_run, training_reference):
+    """With a zero step size the fine-tuned networks are the given policy's, noise reset."""
+    start = str(tiny_run.policy)
+    lines: list[str] = []
+    config = tiny_config(
+        training_reference,
+        init_policy=start,
+        total_timesteps=256,
+        ppo={**TINY_PPO, "learning_rate": 0.0, "log_std_init": -3.0},
+    )
+    result = train(config, tmp_path / "fine", progress=lines.append)
+    assert any(f"starting from the networks of {start}" in line for line in lines)
+    before = load_policy(start)[0].policy.state_dict()
+    after = load_policy(result.policy)[0].policy.state_dict()
+    assert set(before) == set(after)
+    for name, tensor in after.items():
+        if name == "log_std":
+            assert torch.all(tensor == -3.0)
+        else:
+            assert torch.equal(tensor, before[name]), name
+    assert not torch.all(before["log_std"] == -3.0)
+    wider = tiny_config(training_reference, init_policy=start, ppo={**TINY_PPO, "net_arch": [64]})
+    with pytest.raises(InvalidTrainConfig, match="init_policy: .* has layers \\[128, 128\\]"):
+        train(wider, tmp_path / "wider", progress=lambda _: None)
 
 
 @pytest.mark.slow
