@@ -9,6 +9,6 @@
 - :mod:`predyn.rl.evaluate`: a policy against the solver on held-out targets;
 - :mod:`predyn.rl.cli`: the ``dataset``, ``train`` and ``eval`` subcommands of ``predyn``.
 
-Trained policies are in ``policies/`` (``aim.zip`` with ``aim.json``: how it was trained and
-its evaluation).
+Trained policies are in ``policies/`` (``aim.zip``, and ``aim_fine.zip`` fine-tuned from it for
+precision; each ``.json`` says how it was trained and holds its evaluation).
 """
