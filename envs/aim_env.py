@@ -112,7 +112,8 @@ MANUAL = """
     **Episode.** Starts standing (or at the reference's first frame; with
     ``reference_init="random"`` at a frame drawn over the task's duration) with uniform noise of
     ``reset_noise_rad`` on joint angles and velocities. Terminates when a body part that no
-    task area belongs to touches the ground, when tracking is lost (a tracked point or the
+    task area belongs to touches the ground off the areas (the thigh's end beside a kneeling
+    knee is on the knee's area), when tracking is lost (a tracked point or the
     root more than 0.5 m from the reference) or when the physics diverges; truncation by
     ``TimeLimit`` after the task's duration plus 0.5 s (at the default 100 Hz; pass
     ``max_episode_steps`` to ``gym.make`` with another ``control_frequency_hz``).

@@ -94,6 +94,8 @@ AREA_DRIFT_M = 0.01
 """A touching area is rebuilt when its site has moved this far from where it touched down, m."""
 AREA_TURN_COS = math.cos(math.radians(3.0))
 """... or turned by more than 3 deg about the vertical."""
+AREA_CONTACT_SLACK_M = 0.02
+"""Contacts of other bodies this close to an area's rectangle count as the area's, m."""
 ZMP_SLACK_M = 0.005
 """ZMPs this close outside the support polygon are left to the QP to decide, m."""
 FORCE_ARROW_M_PER_N = 1e-3
@@ -245,6 +247,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self.area_bodies = m.site_bodyid[self.area_sites]
         self._area_body = [int(b) for b in self.area_bodies]
         self.area_sizes = [tuple(2.0 * m.site_size[s, :2]) for s in self.area_sites]
+        self._area_half_sizes = m.site_size[self.area_sites, :2] + AREA_CONTACT_SLACK_M
         # Each area's shape at the origin: touching areas are placed copies of it, which share
         # its constraint rows, rays and shape key (computed here once).
         self._area_shapes = [
@@ -442,12 +445,27 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         return self.data.site_xpos[self.area_sites, 2] <= self.config.contact_height_m
 
     def forbidden_contact(self) -> bool:
-        """Whether a body part that may not touch the ground does."""
-        ncon = self.data.ncon
+        """Whether a body part that may not touch the ground does.
+
+        The bodies of the task's areas may touch it anywhere. A contact of another body is
+        allowed where it lies on one of the task's areas (its rectangle, within
+        :data:`AREA_CONTACT_SLACK_M`): under a kneeling knee the end of the thigh touches the
+        ground beside the shank, and both are the knee.
+        """
+        d = self.data
+        ncon = d.ncon
         if ncon == 0:
             return False
-        geoms = self.data.contact.geom[:ncon]
-        return not bool(np.all(self.allowed_geom[geoms]))
+        allowed = np.all(self.allowed_geom[d.contact.geom[:ncon]], axis=1)
+        if allowed.all():
+            return False
+        points = d.contact.pos[:ncon][~allowed]  # (k, 3) world
+        frames = d.site_xmat[self.area_sites].reshape(-1, 3, 3)  # (n, 3, 3) world from area
+        offsets = points[:, None, :] - d.site_xpos[self.area_sites][None]  # (k, n, 3)
+        local = np.abs(np.einsum("nji,knj->kni", frames, offsets))  # |R^T (p - c)|
+        on_area = np.all(local[:, :, :2] <= self._area_half_sizes, axis=2)
+        on_area &= local[:, :, 2] <= AREA_CONTACT_SLACK_M
+        return not bool(on_area.any(axis=1).all())
 
     def _to_local(self, v: FloatArray) -> FloatArray:
         return v @ self.root_rotation

@@ -6,6 +6,7 @@ import pickle
 import warnings
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
@@ -13,6 +14,8 @@ import predyn  # noqa: F401  (registers the environments)
 from predyn.envs import ENVIRONMENTS
 from predyn.envs.env_config import InvalidEnvOption
 from predyn.envs.human.avatar import armor_catalogue
+from predyn.envs.human.poses import kneeling_aim
+from predyn.envs.tasks import KNEEL
 
 ENV_IDS = [env_id for env_id, _, _ in ENVIRONMENTS]
 
@@ -171,3 +174,28 @@ def test_reset_option_sets_the_target():
     np.testing.assert_array_equal(info["target"], [20.0, 5.0, 1.5])
     with pytest.raises(InvalidEnvOption, match="target"):
         env.reset(options={"target": "far"})
+
+
+def test_the_kneeling_knee_may_touch_with_the_thigh_but_other_parts_may_not():
+    """Under the kneeling knee the thigh's end touches the ground beside the shank: allowed,
+    as a contact on the knee's area; a shin or a thigh touching elsewhere ends the episode."""
+    env = gym.make("predyn/Kneel-v0")
+    env.reset(seed=0)
+    u = env.unwrapped
+    m, d = u.model, u.data
+    knee = u.area_sites[u.area_names.index("right_knee")]
+
+    def kneel(depth_m):
+        d.qpos[:] = kneeling_aim(u.human, KNEEL.default_target)
+        mujoco.mj_forward(m, d)
+        d.qpos[2] -= d.site_xpos[knee, 2] + depth_m  # the knee's area this deep in the ground
+        mujoco.mj_forward(m, d)
+        geoms = set(d.contact.geom[: d.ncon].ravel().tolist())
+        name = mujoco.mjtObj.mjOBJ_GEOM
+        others = {mujoco.mj_id2name(m, name, g) for g in geoms if not u.allowed_geom[g]}
+        return others, u.forbidden_contact()
+
+    others, forbidden = kneel(0.005)
+    assert others == {"right_thigh_capsule_0"} and not forbidden
+    others, forbidden = kneel(0.1)
+    assert "left_shank_capsule_0" in others and forbidden
