@@ -162,6 +162,7 @@ class _MarginLP:
         self.comps = np.array([comp for _, comp in MARGIN_COMPONENTS for _ in (0, 1)])
         self.costs = np.tile([-1.0, 1.0], 5)  # minimise cost * delta
         self.units = np.where(self.comps < 3, 1.0, self.length)
+        self.signed_units = -self.costs * self.units  # margin = delta * force * signed_units
         self.lp_index = np.arange(10)
         status = HIGHS.HighsModelStatus
         self.optimal = status.kOptimal
@@ -256,17 +257,21 @@ class _MarginLP:
             ok = vertices[:, :5].min(axis=1) >= -PRIMAL_TOLERANCE
             ok &= self.pool_good[facet, k] & np.isfinite(best[k])
             # Any of them that is primal feasible attains the bound, so it is optimal.
-            delta[k[ok]] = vertices[ok, 5]
-            todo[k[ok]] = False
-            self.last_used[facet[ok]] = self.clock
-            self.last_facet[k[ok]] = facet[ok]
+            k_ok, facet_ok = k[ok], facet[ok]
+            delta[k_ok] = vertices[ok, 5]
+            todo[k_ok] = False
+            self.last_used[facet_ok] = self.clock
+            self.last_facet[k_ok] = facet_ok
         if todo.any():
             self._slow_path(np.flatnonzero(todo).tolist(), rhs, delta)
-            out = -self.costs * delta * force * self.units
+            out = delta * force
+            out *= self.signed_units
             out[np.isnan(delta)] = np.nan
             out[np.isposinf(delta)] = np.inf
             return out
-        return -self.costs * delta * force * self.units
+        out = delta * force
+        out *= self.signed_units
+        return out
 
     def _slow_path(self, ks: list[int], rhs: np.ndarray, delta: np.ndarray) -> None:
         """Solve LPs ``ks``, which the pool does not settle.
@@ -322,7 +327,6 @@ class _MarginLP:
         np.maximum(reduced, 0.0, out=reduced)
         reduced[basis[:5]] = 0.0
         vertex = (binv @ rhs).tolist()
-        limit = np.empty(self.n_rays)
         pivots = 0
         while True:
             p = min(range(5), key=vertex.__getitem__)  # most negative basic ray weight
@@ -335,15 +339,16 @@ class _MarginLP:
             neg = -alpha
             # Harris: the largest step any candidate (alpha < 0) allows with the tolerance,
             # then the candidate with the largest |alpha| among those within it.
-            limit.fill(np.inf)
-            np.divide(reduced + DUAL_TOLERANCE, neg, out=limit, where=neg > PIVOT_TOLERANCE)
-            bound = float(limit.min())
-            if not math.isfinite(bound):
+            candidates = np.flatnonzero(neg > PIVOT_TOLERANCE)
+            if not len(candidates):
                 # No entering ray: row p of B^-1 is a Farkas certificate of infeasibility when
                 # its bound on the rays' weights holds (see _infeasible).
                 self.proven_infeasible = self._infeasible(float(vertex[p]), alpha, rhs)
                 return False
-            j = int(np.argmax(np.where(reduced <= bound * neg, neg, 0.0)))
+            weights = neg[candidates]
+            costs = reduced[candidates]
+            bound = float(((costs + DUAL_TOLERANCE) / weights).min())
+            j = int(candidates[np.argmax(np.where(costs <= bound * weights, weights, 0.0))])
             theta = float(reduced[j]) / float(neg[j])
             reduced += theta * alpha
             np.maximum(reduced, 0.0, out=reduced)
