@@ -56,6 +56,10 @@ MANUAL = """
     scheduled_areas          n_areas               1 where the schedule wants the area down
     target                   3                     target from the cyclopean eye, pelvis
                                                    frame, m
+    sight                    4                     only with ``sight_observation=True``: the
+                                                   target's direction in the rifle's sight
+                                                   frame (``sight_features``), from the rear
+                                                   sight and from the eye
     reference                58 * n_horizons       only with ``reference``: per horizon
                                                    (1 and 5 steps ahead) the joint angles
                                                    (49), root position from the pelvis in
@@ -125,8 +129,8 @@ MANUAL = """
     (first or random), ``reward_scales``,
     ``control_frequency_hz`` (100), ``actuation`` (pd), ``reset_noise_rad``, ``record_path``
     (rerun ``.rrd`` per episode: bodies, sight line, contact areas, contact forces drawn at
-    their NCM points; the margins go next to it in ``.margins.npz``), ``render_mode``
-    (``rgb_array`` or ``human``).
+    their NCM points; the margins go next to it in ``.margins.npz``), ``sight_observation``
+    (False), ``render_mode`` (``rgb_array`` or ``human``).
 """
 
 

@@ -403,6 +403,29 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         v = self.data.site_xpos[self.front_site] - self.data.site_xpos[self.rear_site]
         return v / np.linalg.norm(v)
 
+    def sight_features(self) -> FloatArray:
+        """The target's direction in the rifle's sight frame, from the rear sight and the eye, (4,).
+
+        The frame: ``x`` along the sight line (rear to front sight), ``y`` horizontal to its
+        left, ``z = x cross y``. The entries are the ``y`` and ``z`` components of the unit
+        vector from the rear sight to the target, then of the one from the eye: each pair's norm
+        is the sine of that line's angle off the sight line (0 on target).
+        """
+        x = self.data.site_xpos
+        rear, front = x[self.rear_site], x[self.front_site]
+        sx, sy, sz = (front - rear).tolist()
+        n = math.sqrt(sx * sx + sy * sy + sz * sz)
+        sx, sy, sz = sx / n, sy / n, sz / n
+        h = math.sqrt(sx * sx + sy * sy)
+        yx, yy = (-sy / h, sx / h) if h > 1e-9 else (0.0, 1.0)  # (0, 0, 1) x s, normalised
+        zx, zy, zz = -sz * yy, sz * yx, sx * yy - sy * yx  # s x y
+        out = []
+        for origin in (rear, x[self.eye_site]):
+            tx, ty, tz = (self.target - origin).tolist()
+            n = math.sqrt(tx * tx + ty * ty + tz * tz)
+            out += [(tx * yx + ty * yy) / n, (tx * zx + ty * zy + tz * zz) / n]
+        return np.array(out)
+
     @property
     def aim_error_rad(self) -> float:
         """Angle of the sight line off the target (see :func:`rewards.aim_error`), rad."""
@@ -498,6 +521,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             "scheduled_areas": len(self.area_names),
             "target": 3,
         }
+        if self.config.sight_observation:
+            structure["sight"] = 4
         if self.reference is not None:
             structure["reference"] = (m.nq - 7 + 9) * len(self.config.reference_horizons)
         structure["avatar"] = 5 + len(armor_catalogue())
@@ -563,6 +588,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         phase[self.phase] = 1.0
         obs[sl["scheduled_areas"]] = self._phase_areas[self.phase]
         np.matmul(self.target - d.site_xpos[self.eye_site], rot, out=obs[sl["target"]])
+        if self.config.sight_observation:
+            obs[sl["sight"]] = self.sight_features()
         if self.reference is not None:
             obs[sl["reference"]] = self._reference_observation()
         obs[sl["avatar"]] = self._avatar_obs

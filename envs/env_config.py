@@ -152,6 +152,10 @@ class EnvConfig:
     """Future reference frames in the observation, in control steps ahead."""
     record_path: str | None = None
     """Folder for a rerun recording (``.rrd``) of every episode; ``None``: no recording."""
+    sight_observation: bool = False
+    """Observe the target's direction in the rifle's sight frame (``sight`` in the observation):
+    the aim error a shooter sees through the sights, which a policy then need not derive from
+    the joint angles."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and sharpness."""
 
@@ -181,6 +185,7 @@ OPTIONS: dict[str, str] = {
     "actuation": f"one of {ACTUATIONS}",
     "reset_noise_rad": "noise on the initial joint angles, rad (>= 0)",
     "record_path": "folder for rerun recordings of episodes",
+    "sight_observation": "True to observe the target's direction in the rifle's sight frame",
 }
 """Keyword arguments the environments take (besides ``render_mode``), with what is allowed."""
 
@@ -342,6 +347,9 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
     record = options.get("record_path")
     if record is not None and not isinstance(record, str | Path):
         raise InvalidEnvOption(f"record_path: {record!r} is not a folder path")
+    sight = options.get("sight_observation", False)
+    if not isinstance(sight, bool):
+        raise InvalidEnvOption(f"sight_observation: {sight!r} is not allowed; use True or False")
     frequency = _frequency(options.get("control_frequency_hz", DEFAULT_CONTROL_FREQUENCY_HZ))
     return EnvConfig(
         avatar=_avatar(options.get("avatar"), options.get("armor")),
@@ -353,5 +361,6 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
         actuation=actuation,
         reset_noise_rad=float(noise),
         record_path=None if record is None else str(record),
+        sight_observation=sight,
         reward=_reward(options.get("reward_scales")),
     )

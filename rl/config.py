@@ -115,6 +115,9 @@ class TrainConfig:
     """Uniform noise on the initial joint angles, rad."""
     reward_scales: Mapping[str, float] | None = None
     """Reward weights that replace the environment's defaults, by term name."""
+    sight_observation: bool = False
+    """Show the policy the target's direction in the rifle's sight frame (the environments'
+    ``sight_observation``): aim feedback it need not derive from the joint angles."""
     total_timesteps: int = 200_000
     """Environment steps of the whole run (a resumed run continues to this count)."""
     n_envs: int = 1

@@ -140,6 +140,8 @@ def env_common(config: TrainConfig) -> dict[str, Any]:
     }
     if config.reward_scales is not None:
         common["reward_scales"] = dict(config.reward_scales)
+    if config.sight_observation:
+        common["sight_observation"] = True
     return common
 
 

@@ -199,3 +199,32 @@ def test_the_kneeling_knee_may_touch_with_the_thigh_but_other_parts_may_not():
     assert others == {"right_thigh_capsule_0"} and not forbidden
     others, forbidden = kneel(0.1)
     assert "left_shank_capsule_0" in others and forbidden
+
+
+def test_sight_observation_is_the_target_direction_off_the_sight_line():
+    """Each pair's norm is the sine of the angle between the sight line and the line to the
+    target (from the rear sight, then from the eye), computed here from the sites."""
+    env = gym.make("predyn/Aim-v0", sight_observation=True)
+    obs, _ = env.reset(seed=2)
+    env.action_space.seed(2)
+    u = env.unwrapped
+    assert gym.make("predyn/Aim-v0").observation_space.shape[0] + 4 == obs.shape[0]
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample())
+        sight = obs[u.observation_slices["sight"]]
+        x = u.data.site_xpos
+        axis = x[u.front_site] - x[u.rear_site]
+        for pair, origin in ((sight[:2], x[u.rear_site]), (sight[2:], x[u.eye_site])):
+            line = u.target - origin
+            cos = axis @ line / (np.linalg.norm(axis) * np.linalg.norm(line))
+            assert np.linalg.norm(pair) == pytest.approx(np.sqrt(1.0 - cos**2), abs=1e-12)
+    u.target = x[u.rear_site] + 10.0 * axis / np.linalg.norm(axis)  # on the sight line
+    assert np.allclose(u.sight_features()[:2], 0.0, atol=1e-12)
+    left = np.array([-axis[1], axis[0], 0.0]) / np.linalg.norm(axis[:2])
+    u.target = u.target + 0.5 * left  # left of the line: +y; then above it: +z
+    assert u.sight_features()[0] > 0.04 and abs(u.sight_features()[1]) < 0.01
+    up = np.cross(axis / np.linalg.norm(axis), left)  # the frame's z: up when the rifle is level
+    u.target = u.target - 0.5 * left + 0.5 * up
+    assert abs(u.sight_features()[0]) < 1e-9 and u.sight_features()[1] > 0.04
+    with pytest.raises(InvalidEnvOption, match="sight_observation: 'yes' is not allowed"):
+        gym.make("predyn/Aim-v0", sight_observation="yes")
