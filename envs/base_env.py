@@ -641,7 +641,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             self._margin_about_list = [sum(c[j] for c in centers) / n for j in range(3)]
             self._margin_about = np.array(self._margin_about_list)
             normals, offsets = _support_polygon(areas)
-            self._hull = [(*n, o) for n, o in zip(normals.tolist(), offsets.tolist(), strict=True)]
+            edges = zip(normals.tolist(), offsets.tolist(), strict=True)
+            self._hull = [(nx, ny, offset) for (nx, ny), offset in edges]
             heights = [c[2] for c in centers]
             self._area_spread_m = max(heights) - min(heights)
         # The same tuple while nothing changed: the contact solvers' caches see it at once.
