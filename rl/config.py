@@ -230,7 +230,12 @@ def _apply(cls: type, base: Any, overrides: Mapping[str, Any], prefix: str) -> A
                 raise InvalidTrainConfig(f"{name}: expected a mapping with keys among {keys}")
             changes[key] = _apply(hint, getattr(base, key), value, f"{name}.")
         else:
-            changes[key] = _coerce(name, value, hint)
+            coerced = _coerce(name, value, hint)
+            current = getattr(base, key)
+            if isinstance(coerced, Mapping) and isinstance(current, Mapping):
+                # A mapping given again (reward_scales.aim=2) changes or adds entries.
+                coerced = {**current, **coerced}
+            changes[key] = coerced
     return dataclasses.replace(base, **changes)
 
 
@@ -300,7 +305,8 @@ def load_train_config(
     """The defaults, overridden by a YAML file and then by ``overrides``.
 
     ``source`` is a path or a name of ``configs/train``; ``overrides`` holds nested mappings or
-    dotted keys such as ``"ppo.learning_rate"``.
+    dotted keys such as ``"ppo.learning_rate"``. An override of a mapping option changes or adds
+    entries of the file's (``"reward_scales.aim": 2.0`` keeps the other weights).
 
     Raises:
         InvalidTrainConfig: an unknown key or a bad value, naming it and what is allowed.

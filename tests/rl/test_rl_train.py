@@ -24,6 +24,9 @@ def test_named_configs_load_and_override_defaults():
     for task in ("aim", "kneel", "prone"):
         config = load_train_config(task)
         assert config.task == task and isinstance(config.ppo, PPOConfig)
+    fine = load_train_config("aim_fine", {"reward_scales.aim_fine": 3.0})
+    assert fine.reward_scales == {**load_train_config("aim_fine").reward_scales, "aim_fine": 3.0}
+    assert fine.reward_scales["alive"] == 1.0  # the file's other weights stay
     aim = load_train_config("aim", {"ppo.learning_rate": 1e-4, "seed": 3})
     assert aim.ppo.learning_rate == 1e-4 and aim.seed == 3
     assert aim.ppo.n_epochs == PPOConfig().n_epochs  # not in the YAML: the default
