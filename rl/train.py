@@ -390,10 +390,12 @@ def _initial_policy(config: TrainConfig, vec: DummyVecEnv) -> PPO:
         for layer in policy.policy.mlp_extractor.policy_net
         if isinstance(layer, nn.Linear)
     ]
-    if tuple(layers) != tuple(config.ppo.net_arch):
+    activation = nn.Tanh if config.ppo.activation == "tanh" else nn.ReLU
+    if tuple(layers) != tuple(config.ppo.net_arch) or policy.policy.activation_fn is not activation:
         raise InvalidTrainConfig(
-            f"init_policy: {config.init_policy} has layers {layers}, this run ppo.net_arch "
-            f"{list(config.ppo.net_arch)}"
+            f"init_policy: {config.init_policy} has layers {layers} of "
+            f"{policy.policy.activation_fn.__name__}, this run ppo.net_arch "
+            f"{list(config.ppo.net_arch)} of {activation.__name__} (ppo.activation)"
         )
     return policy
 

@@ -161,6 +161,11 @@ def test_fine_tuning_starts_from_the_given_policy(tmp_path, tiny_run, training_r
     wider = tiny_config(training_reference, init_policy=start, ppo={**TINY_PPO, "net_arch": [64]})
     with pytest.raises(InvalidTrainConfig, match="init_policy: .* has layers \\[128, 128\\]"):
         train(wider, tmp_path / "wider", progress=lambda _: None)
+    relu = tiny_config(
+        training_reference, init_policy=start, ppo={**TINY_PPO, "activation": "relu"}
+    )
+    with pytest.raises(InvalidTrainConfig, match="of Tanh, this run .* of ReLU"):
+        train(relu, tmp_path / "relu", progress=lambda _: None)
 
 
 @pytest.mark.slow
