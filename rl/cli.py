@@ -8,6 +8,7 @@ allowed), 3 when a dataset finished without any converged solve.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,9 @@ def positive_int(value: str) -> int:
     return number
 
 
+_EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _setting(value: str) -> tuple[str, Any]:
     key, sep, text = value.partition("=")
     if not sep or not key:
@@ -46,9 +50,12 @@ def _setting(value: str) -> tuple[str, Any]:
             f"{value!r} is not KEY=VALUE (e.g. ppo.learning_rate=1e-4)"
         )
     try:
-        return key, yaml.safe_load(text)
+        parsed = yaml.safe_load(text)
     except yaml.YAMLError:
         raise argparse.ArgumentTypeError(f"{value!r}: the value is not valid YAML") from None
+    if isinstance(parsed, str) and _EXPONENT_NUMBER.fullmatch(parsed):
+        return key, float(parsed)  # YAML 1.1 reads 1e-4 (no dot) as a string
+    return key, parsed
 
 
 # --------------------------------------------------------------------------- commands

@@ -62,3 +62,15 @@ def test_eval_refuses_a_policy_of_another_task(tiny_run, held_out_reference, cap
     argv = ["eval", "kneel", "--policy", str(tiny_run.policy), "--references", held_out_reference]
     assert main(argv) == 2
     assert "trained for 'aim', not 'kneel'" in capsys.readouterr().err
+
+
+def test_set_values_are_yaml_with_exponent_numbers_as_numbers():
+    """YAML 1.1 reads 1e-4 as a string; --set takes it as the number the help shows."""
+    from predyn.rl.cli import _setting
+
+    assert _setting("ppo.learning_rate=1e-4") == ("ppo.learning_rate", 1e-4)
+    assert _setting("reward_scales.effort=-3E-5") == ("reward_scales.effort", -3e-5)
+    assert _setting("ppo.learning_rate=2.5e-4") == ("ppo.learning_rate", 2.5e-4)
+    assert _setting("task=aim") == ("task", "aim")
+    assert _setting("references=[a, e5]") == ("references", ["a", "e5"])
+    assert _setting("seed=3") == ("seed", 3)
