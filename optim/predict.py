@@ -167,6 +167,16 @@ def predict(
         solvers[key] = solver  # last in the mapping's order: the most recently used
     progress("solving with IPOPT")
     solution = solve(problem, x0, warm_solution, solver)
+    return _prediction(problem, solution, out, progress)
+
+
+def _prediction(
+    problem: PredictiveProblem,
+    solution: Solution,
+    out: Path | None,
+    progress: Callable[[str], object],
+) -> Prediction:
+    """A solve's status line, contact figures, report and outputs (into ``out``, if given)."""
     progress(
         f"  {solution.status} after {solution.iterations} iterations, "
         f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
@@ -352,16 +362,8 @@ def _solve_parts(
                     progress(f"  building the solvers of {later} in a second process")
                 solution = solve(problem, x0, solver=solver)
                 del solver  # the first part's solver is not needed again
-            progress(
-                f"  {solution.status} after {solution.iterations} iterations, "
-                f"{solution.seconds:.1f} s; largest violation {solution.max_violation:.2e}"
-            )
-            figures = contact_figures(problem, solution)
-            report = build_report(problem, solution, figures)
-            part_paths: dict[str, Path] = {}
-            if out is not None:
-                part_paths = write_outputs(problem, solution, figures, report, out / task.name)
-            results.append(Prediction(problem, solution, figures, report, part_paths))
+            part_out = None if out is None else out / task.name
+            results.append(_prediction(problem, solution, part_out, progress))
             if not solution.success:
                 progress(f"  part {task.name} failed: the parts after it are not solved")
                 break
