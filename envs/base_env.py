@@ -58,7 +58,13 @@ from gymnasium import spaces, utils
 from numpy.typing import NDArray
 
 from predyn.envs import rewards
-from predyn.envs.contact import ContactArea, clear_cache, margin_array, repartition
+from predyn.envs.contact import (
+    ContactArea,
+    clear_cache,
+    margin_array,
+    repartition,
+    shift_wrench,
+)
 from predyn.envs.env_config import (
     EnvConfig,
     InvalidEnvOption,
@@ -225,7 +231,6 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         # tuple holds the areas, so their identities cannot be reused by new objects.
         self._active_areas: tuple[ContactArea, ...] = ()
         self._margin_about = np.zeros(3)
-        self._margin_about_list = [0.0, 0.0, 0.0]
         self._hull: list[tuple[float, float, float]] = []  # support polygon's edges
         self._area_spread_m = 0.0
         self._areas_changed = True
@@ -638,8 +643,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             self._active_areas = areas
             centers = [a.center.tolist() for a in areas]
             n = len(centers)
-            self._margin_about_list = [sum(c[j] for c in centers) / n for j in range(3)]
-            self._margin_about = np.array(self._margin_about_list)
+            self._margin_about = np.array([sum(c[j] for c in centers) / n for j in range(3)])
             normals, offsets = _support_polygon(areas)
             edges = zip(normals.tolist(), offsets.tolist(), strict=True)
             self._hull = [(nx, ny, offset) for (nx, ny), offset in edges]
@@ -717,16 +721,10 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self._tau_free += d.qfrc_bias
         tau_free = self._tau_free
         com = self.com_position.copy()
-        # The IGE wrench about the CoM, world: minus the net contact force needed
-        # (tau_free[:3]) and minus its moment, tau_free[3:6] turned into the world plus the
-        # moment of the force applied at the pelvis origin (written in floats: every step).
-        fx, fy, fz = tau_free[:3].tolist()
-        mx, my, mz = (self.root_rotation @ tau_free[3:6]).tolist()
-        cx, cy, cz = com.tolist()
-        rx, ry, rz = self.root_position.tolist()
-        ax, ay, az = rx - cx, ry - cy, rz - cz
-        mx, my, mz = mx + (ay * fz - az * fy), my + (az * fx - ax * fz), mz + (ax * fy - ay * fx)
-        ige = np.array([-fx, -fy, -fz, -mx, -my, -mz])
+        # The IGE wrench about the CoM, world: minus the net contact wrench needed, whose force
+        # is tau_free[:3] and moment tau_free[3:6] (pelvis frame) at the pelvis origin.
+        needed = np.concatenate((tau_free[:3], self.root_rotation @ tau_free[3:6]))
+        ige = -shift_wrench(needed, self.root_position, com)
         scheduled = self._phase_areas[self.phase].copy()
         touching = self.touching_areas
         active = scheduled & touching
@@ -745,21 +743,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             # Margins about a ground point (the mean area centre): moment margins do not
             # depend on it, and a force perturbation acting on the ground measures slipping.
             about = self._margin_about
-            # ige_about = ige with the moment moved: + (com - about) x F_ige.
-            ax, ay, az = self._margin_about_list
-            ax, ay, az = cx - ax, cy - ay, cz - az
-            fx, fy, fz = -fx, -fy, -fz
-            mx, my, mz = -mx, -my, -mz
-            ige_about = np.array(
-                [
-                    fx,
-                    fy,
-                    fz,
-                    mx + (ay * fz - az * fy),
-                    my + (az * fx - ax * fz),
-                    mz + (ax * fy - ay * fx),
-                ]
-            )
+            ige_about = shift_wrench(ige, com, about)
             excess = self._support_excess(areas, ige_about, about)
             if excess > 0.0:
                 return self._unsupported(

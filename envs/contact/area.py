@@ -438,8 +438,13 @@ def same_areas(areas: Sequence[ContactArea], last: Sequence[ContactArea]) -> boo
 def shift_wrench(wrench: np.ndarray, from_point: np.ndarray, to_point: np.ndarray) -> np.ndarray:
     """Move a wrench ``[F; M]`` from one reference point to another (same frame), (6,).
 
-    ``M_to = M_from + (from - to) x F``.
+    ``M_to = M_from + (from - to) x F``. Written in floats, without ``numpy.cross``'s
+    per-call overhead: the environments call it on every step.
     """
-    w = np.asarray(wrench, dtype=float)
-    arm = np.asarray(from_point, dtype=float) - np.asarray(to_point, dtype=float)
-    return np.concatenate([w[:3], w[3:] + np.cross(arm, w[:3])])
+    fx, fy, fz, mx, my, mz = np.asarray(wrench, dtype=float).reshape(6).tolist()
+    px, py, pz = np.asarray(from_point, dtype=float).reshape(3).tolist()
+    qx, qy, qz = np.asarray(to_point, dtype=float).reshape(3).tolist()
+    ax, ay, az = px - qx, py - qy, pz - qz
+    return np.array(
+        [fx, fy, fz, mx + (ay * fz - az * fy), my + (az * fx - ax * fz), mz + (ax * fy - ay * fx)]
+    )

@@ -62,7 +62,7 @@ import osqp
 import scipy.sparse as sp
 from scipy.linalg import lapack
 
-from predyn.envs.contact.area import ContactArea, same_areas
+from predyn.envs.contact.area import ContactArea, same_areas, shift_wrench
 from predyn.envs.contact.constraints import (
     area_rows,
     fill_balance,
@@ -496,18 +496,15 @@ def repartition(
     local = x * struct.scale
     local *= force_scale
     wrenches = np.matmul(local.reshape(struct.n, 2, 3), struct.rotations_t).reshape(struct.n, 6)
-    # The residual in N and N m, its moment about ``about``: M_about = M_ref - (about - ref) x F.
-    sx, sy, sz, sm, sn, so = scaled_res.tolist()
-    fx, fy, fz = sx * force_scale, sy * force_scale, sz * force_scale
-    k = force_scale * struct.length
-    dx, dy, dz = ax - rx, ay - ry, az - rz
-    residual = [fx, fy, fz, sm * k - (dy * fz - dz * fy), sn * k - (dz * fx - dx * fz)]
-    residual.append(so * k - (dx * fy - dy * fx))
+    # The residual in N and N m, its moment moved from ``ref`` to ``about``.
+    scaled_res[:3] *= force_scale
+    scaled_res[3:] *= force_scale * struct.length
+    residual = shift_wrench(scaled_res, struct.ref_list, (ax, ay, az))
     return Repartition(
         wrenches=wrenches,
         feasible=bool(feasible),
         violation=0.0 if feasible else violation,
-        residual=np.array(residual),
+        residual=residual,
         length_scale=struct.length_now,
         objective=objective,
         status=status,
