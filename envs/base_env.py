@@ -252,7 +252,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self.area_bodies = m.site_bodyid[self.area_sites]
         self._area_body = [int(b) for b in self.area_bodies]
         self.area_sizes = [tuple(2.0 * m.site_size[s, :2]) for s in self.area_sites]
-        self._area_half_sizes = m.site_size[self.area_sites, :2] + AREA_CONTACT_SLACK_M
+        # Half sizes of the areas' rectangles widened by the slack (forbidden_contact).
+        self._area_reach = m.site_size[self.area_sites, :2] + AREA_CONTACT_SLACK_M
         # Each area's shape at the origin: touching areas are placed copies of it, which share
         # its constraint rows, rays and shape key (computed here once).
         self._area_shapes = [
@@ -491,7 +492,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         frames = d.site_xmat[self.area_sites].reshape(-1, 3, 3)  # (n, 3, 3) world from area
         offsets = points[:, None, :] - d.site_xpos[self.area_sites][None]  # (k, n, 3)
         local = np.abs(np.einsum("nji,knj->kni", frames, offsets))  # |R^T (p - c)|
-        on_area = np.all(local[:, :, :2] <= self._area_half_sizes, axis=2)
+        on_area = np.all(local[:, :, :2] <= self._area_reach, axis=2)
         on_area &= local[:, :, 2] <= AREA_CONTACT_SLACK_M
         return not bool(on_area.any(axis=1).all())
 
@@ -591,7 +592,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         phase = obs[sl["phase"]]
         phase[:] = 0.0
         phase[self.phase] = 1.0
-        obs[sl["scheduled_areas"]] = self._phase_areas[self.phase]
+        obs[sl["scheduled_areas"]] = self.scheduled_areas
         np.matmul(self.target - d.site_xpos[self.eye_site], rot, out=obs[sl["target"]])
         if self.config.sight_observation:
             obs[sl["sight"]] = self.sight_features()
@@ -725,7 +726,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         # is tau_free[:3] and moment tau_free[3:6] (pelvis frame) at the pelvis origin.
         needed = np.concatenate((tau_free[:3], self.root_rotation @ tau_free[3:6]))
         ige = -shift_wrench(needed, self.root_position, com)
-        scheduled = self._phase_areas[self.phase].copy()
+        scheduled = self.scheduled_areas
         touching = self.touching_areas
         active = scheduled & touching
         wrenches = np.zeros((len(self.area_names), 6))

@@ -161,8 +161,8 @@ class _MarginLP:
         self.last_arm: list[float] = [math.nan] * 3  # NaN: equal to no arm
         self.comps = np.array([comp for _, comp in MARGIN_COMPONENTS for _ in (0, 1)])
         self.costs = np.tile([-1.0, 1.0], 5)  # minimise cost * delta
-        self.units = np.where(self.comps < 3, 1.0, self.length)
-        self.signed_units = -self.costs * self.units  # margin = delta * force * signed_units
+        # margin = delta * force * signed_units: forces in N, moments in N m (length units).
+        self.signed_units = -self.costs * np.where(self.comps < 3, 1.0, self.length)
         self.lp_index = np.arange(10)
         status = HIGHS.HighsModelStatus
         self.optimal = status.kOptimal
