@@ -440,7 +440,6 @@ def train(
             start_from = _initial_policy(config, vec)
             normalizer = cast(ObservationNormalizer, start_from.policy.features_extractor)
             mean, std = normalizer.mean.tolist(), normalizer.std.tolist()
-            initial_action = None
         else:
             mean, std, initial_action = observation_statistics(config, scenarios)
         p = config.ppo
@@ -469,12 +468,13 @@ def train(
             model.policy.load_state_dict(start_from.policy.state_dict())
             with torch.no_grad():
                 cast(torch.Tensor, model.policy.log_std).fill_(p.log_std_init)
-        elif config.ppo.initial_action == "reference":
-            with torch.no_grad():
-                action_net = cast(nn.Linear, model.policy.action_net)
-                action_net.bias.copy_(torch.as_tensor(initial_action))
-        if config.bc.episodes > 0 and start_from is None:
-            bc_figures = behaviour_cloning(model, config, scenarios, progress)
+        else:
+            if config.ppo.initial_action == "reference":
+                with torch.no_grad():
+                    action_net = cast(nn.Linear, model.policy.action_net)
+                    action_net.bias.copy_(torch.as_tensor(initial_action))
+            if config.bc.episodes > 0:
+                bc_figures = behaviour_cloning(model, config, scenarios, progress)
     remaining = config.total_timesteps - model.num_timesteps
     log = EpisodeLog(out / "episodes.csv", progress, every=max(config.total_timesteps // 10, 1))
     start = time.perf_counter()
