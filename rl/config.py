@@ -62,6 +62,11 @@ class PPOConfig:
     log_std_init: float = -2.0
     """Initial log standard deviation of the Gaussian actions (actions are in [-1, 1] over a
     joint's range, so 0.14 moves a servo's target by 7% of the range)."""
+    critic_warmup_steps: int = 0
+    """Environment steps at the start of a run in which only the value network learns: the
+    policy (from behaviour cloning or ``init_policy``) is held while the critic, new or not
+    fitted to this run's rewards, learns to score it, so the first policy updates follow
+    advantages of a trained critic instead of noise."""
     initial_action: Literal["reference", "zero"] = "reference"
     """Initial mean action: the mean reference action (the servo targets that hold the
     reference; without one, the standing posture), or 0 (mid-range targets)."""
@@ -270,8 +275,10 @@ def _check(config: TrainConfig) -> TrainConfig:
     for name, value in positive.items():
         if value < 1:
             raise InvalidTrainConfig(f"{name}: {value} is not allowed; use a whole number >= 1")
-    if config.bc.episodes < 0 or config.normalizer_steps < 0:
-        raise InvalidTrainConfig("bc.episodes, normalizer_steps: use a whole number >= 0")
+    if config.bc.episodes < 0 or config.normalizer_steps < 0 or config.ppo.critic_warmup_steps < 0:
+        raise InvalidTrainConfig(
+            "bc.episodes, normalizer_steps, ppo.critic_warmup_steps: use a whole number >= 0"
+        )
     if not config.ppo.net_arch or min(config.ppo.net_arch) < 1:
         raise InvalidTrainConfig("ppo.net_arch: give one or more layer widths >= 1")
     if not config.avatars:

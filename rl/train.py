@@ -40,7 +40,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
@@ -338,6 +338,40 @@ class EpisodeLog(BaseCallback):
         self._batch = []
 
 
+class CriticWarmup(BaseCallback):
+    """Holds the policy (its MLP, action layer and noise) for the first ``steps`` of a run.
+
+    Before each update the policy's parameters stop taking gradients while the run is within
+    its warm-up, so Adam moves the value network alone (a parameter without a gradient is not
+    stepped); afterwards every parameter learns.
+    """
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+
+    def _actor_parameters(self) -> list[nn.Parameter]:
+        policy = self.model.policy
+        extractor = cast(MlpExtractor, policy.mlp_extractor)
+        return [
+            *extractor.policy_net.parameters(),
+            *cast(nn.Module, policy.action_net).parameters(),
+            cast(nn.Parameter, policy.log_std),
+        ]
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        learning = self.num_timesteps > self.steps
+        for parameter in self._actor_parameters():
+            parameter.requires_grad_(learning)
+
+    def _on_training_end(self) -> None:
+        for parameter in self._actor_parameters():
+            parameter.requires_grad_(True)
+
+
 def latest_checkpoint(out: Path) -> Path | None:
     """The checkpoint of ``out`` with the most steps, if any."""
     best, best_steps = None, -1
@@ -488,6 +522,12 @@ def train(
             ),
             log,
         ]
+        if config.ppo.critic_warmup_steps > model.num_timesteps:
+            progress(
+                f"critic warm-up: the policy is held for the first "
+                f"{config.ppo.critic_warmup_steps} steps"
+            )
+            callbacks.append(CriticWarmup(config.ppo.critic_warmup_steps))
         model.learn(
             remaining,
             callback=callbacks,

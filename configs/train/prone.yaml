@@ -1,6 +1,7 @@
-# Go prone. There is no prone solver yet, so there is no reference to imitate: the policy
-# learns from the task's rewards alone (contacts, effort, discomfort, margins), with targets
-# and avatars drawn at every reset.
+# Go prone. `predyn dataset` does not cover prone (one `predyn solve prone` takes about 15
+# minutes), so this configuration imitates no reference: the policy learns from the task's
+# rewards alone (contacts, effort, discomfort, margins), with targets and avatars drawn at
+# every reset. `--references DIR` trains on solved motions instead.
 task: prone
 control_frequency_hz: 50
 target_low: [8.0, -2.0, 0.2]

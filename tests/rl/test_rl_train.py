@@ -169,6 +169,41 @@ def test_fine_tuning_starts_from_the_given_policy(tmp_path, tiny_run, training_r
 
 
 @pytest.mark.slow
+def test_critic_warmup_holds_the_policy_while_the_value_network_learns(
+    tmp_path, tiny_run, training_reference
+):
+    """Updates within the warm-up change the value network only; later ones the policy too."""
+    start = str(tiny_run.policy)
+    before = load_policy(start)[0].policy.state_dict()
+
+    def run(name: str, warmup: int) -> dict[str, torch.Tensor]:
+        config = tiny_config(
+            training_reference,
+            init_policy=start,
+            total_timesteps=512,
+            ppo={**TINY_PPO, "log_std_init": -3.0, "critic_warmup_steps": warmup},
+        )
+        lines: list[str] = []
+        result = train(config, tmp_path / name, progress=lines.append)
+        assert any("critic warm-up" in line for line in lines) == (warmup > 0)
+        return load_policy(result.policy)[0].policy.state_dict()
+
+    actor = ("mlp_extractor.policy_net", "action_net")
+    critic = ("mlp_extractor.value_net", "value_net")
+    held = run("held", 512)  # both updates (after 256 and 512 steps) within the warm-up
+    for name, tensor in held.items():
+        if name.startswith(actor):
+            assert torch.equal(tensor, before[name]), name
+    assert torch.all(held["log_std"] == -3.0)
+    assert any(not torch.equal(held[n], before[n]) for n in held if n.startswith(critic))
+    # Warm-up of the first update only: the second moves the policy.
+    free = run("free", 256)
+    assert any(not torch.equal(free[n], before[n]) for n in free if n.startswith(actor))
+    with pytest.raises(InvalidTrainConfig, match="ppo.critic_warmup_steps"):
+        tiny_config(training_reference, ppo={**TINY_PPO, "critic_warmup_steps": -1})
+
+
+@pytest.mark.slow
 def test_seeds_make_runs_repeatable(tmp_path, tiny_run, training_reference):
     again = train(tiny_config(training_reference), tmp_path, progress=lambda _: None)
     returns = [r["return"] for r in tiny_run.episodes]
