@@ -383,7 +383,9 @@ def latest_checkpoint(out: Path) -> Path | None:
 
 
 def _check_resumable(out: Path, config: TrainConfig) -> None:
-    saved = yaml.safe_load((out / CONFIG_FILE).read_text())
+    # Read as a configuration, so options added since the run was written take their
+    # defaults instead of counting as changed.
+    saved = to_dict(load_train_config(out / CONFIG_FILE))
     current = to_dict(config)
     changed = sorted(
         k for k in current if k not in RESUMABLE_CHANGES and saved.get(k) != current[k]

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+import yaml
 from conftest import TINY_PPO, tiny_config
 
 from predyn.rl.config import (
@@ -118,8 +119,11 @@ def test_checkpoints_logs_and_resume(tmp_path, tiny_run, training_reference):
 
     resumed_dir = tmp_path / "resumed"
     resumed_dir.mkdir()
-    for name in ("config.yaml", "episodes.csv"):
-        (resumed_dir / name).write_bytes((out / name).read_bytes())
+    (resumed_dir / "episodes.csv").write_bytes((out / "episodes.csv").read_bytes())
+    # As a run written before an option existed: the missing option takes its default.
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    del saved["ppo"]["critic_warmup_steps"]
+    (resumed_dir / "config.yaml").write_text(yaml.safe_dump(saved))
     (resumed_dir / "checkpoints").mkdir()
     (resumed_dir / "checkpoints" / first.name).write_bytes(first.read_bytes())
     lines: list[str] = []
