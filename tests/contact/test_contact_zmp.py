@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 from contact_brute import brute_repartition_exists, seeds
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 
 from predyn.envs.contact import (
     ContactArea,
@@ -85,10 +85,13 @@ def test_theorem_8_1_ncm_feasible_contacts_give_a_zmp_inside_the_hull(seed):
 
 @settings(max_examples=60, deadline=None)
 @given(seeds)
+@example(seed=16889953)  # the re-partition unloads the left foot (F3 = -1e-12 N)
 def test_theorem_8_2_and_corollary_8_1_uniform_partition(seed):
     """Uniform partitioning puts every NCM point at the ZMP (Theorem 8.2), so at most one of
     two separate areas is NCM-feasible (Corollary 8.1); re-partitioning makes both feasible
-    whenever a brute-force LP finds any feasible partition."""
+    whenever a brute-force LP finds any feasible partition. An area the re-partition leaves
+    unloaded (a zero wrench, in every area's closed cone) carries nothing and counts as
+    feasible: NCM's ``F3 > 0`` (def. 7.2) is for areas that carry load."""
     rng = np.random.default_rng(seed)
     areas = _feet(rng)
     wrenches = _feasible_contact_wrenches(rng, areas)
@@ -105,8 +108,11 @@ def test_theorem_8_2_and_corollary_8_1_uniform_partition(seed):
     assert brute_repartition_exists(areas, ige, about)
     res = repartition(ige, about, areas)
     assert res.feasible
+    load = float(np.abs(ige[:3]).max())
     for area, w in zip(areas, res.wrenches, strict=True):
-        assert ncm_constraint(area, w, tol=5e-5).satisfied
+        unloaded = float(np.abs(w).max()) <= 1e-9 * load
+        assert unloaded or ncm_constraint(area, w, tol=5e-5).satisfied
+    assert not all(float(np.abs(w).max()) <= 1e-9 * load for w in res.wrenches)
 
 
 @settings(max_examples=40, deadline=None)
