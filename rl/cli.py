@@ -8,7 +8,6 @@ allowed), 3 when a dataset finished without any converged solve.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,22 +39,18 @@ def positive_int(value: str) -> int:
     return number
 
 
-_EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
-
-
 def _setting(value: str) -> tuple[str, Any]:
     key, sep, text = value.partition("=")
     if not sep or not key:
         raise argparse.ArgumentTypeError(
             f"{value!r} is not KEY=VALUE (e.g. ppo.learning_rate=1e-4)"
         )
+    from predyn.rl.config import load_yaml
+
     try:
-        parsed = yaml.safe_load(text)
+        return key, load_yaml(text)
     except yaml.YAMLError:
         raise argparse.ArgumentTypeError(f"{value!r}: the value is not valid YAML") from None
-    if isinstance(parsed, str) and _EXPONENT_NUMBER.fullmatch(parsed):
-        return key, float(parsed)  # YAML 1.1 reads 1e-4 (no dot) as a string
-    return key, parsed
 
 
 # --------------------------------------------------------------------------- commands

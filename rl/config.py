@@ -9,6 +9,7 @@ value and raises :class:`InvalidTrainConfig` naming the bad key and what is allo
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -23,6 +24,30 @@ from predyn.envs.tasks import TASKS
 
 TRAIN_CONFIG_FOLDER = "train"
 """Folder of ``predyn.configs`` that holds the named training configurations."""
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, also reading exponent numbers without a dot (``1e-4``) as floats.
+
+    YAML 1.1, which PyYAML implements, reads ``1e-4`` as a string; YAML 1.2 and the help's
+    examples read it as a number.
+    """
+
+
+_ConfigLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?([0-9][0-9_]*(\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def load_yaml(text: str) -> Any:
+    """A YAML document of a training option or file, exponent numbers as floats.
+
+    Raises:
+        yaml.YAMLError: ``text`` is not valid YAML.
+    """
+    return yaml.load(text, Loader=_ConfigLoader)
 
 
 class InvalidTrainConfig(ValueError):
@@ -322,7 +347,7 @@ def load_train_config(
     if source is not None:
         path = train_config_path(str(source))
         try:
-            data = yaml.safe_load(path.read_text()) or {}
+            data = load_yaml(path.read_text()) or {}
         except yaml.YAMLError as err:
             raise InvalidTrainConfig(f"config: {path} is not valid YAML: {err}") from None
         if not isinstance(data, Mapping):

@@ -41,6 +41,14 @@ def test_named_configs_load_and_override_defaults():
     }
 
 
+def test_config_files_read_exponent_numbers_as_numbers(tmp_path):
+    """``1e-4`` (YAML 1.1: a string) is the number in a config file as on the command line."""
+    path = tmp_path / "run.yaml"
+    path.write_text("task: aim\nppo:\n  learning_rate: 1e-4\nreward_scales:\n  effort: -3E-5\n")
+    config = load_train_config(path)
+    assert config.ppo.learning_rate == 1e-4 and config.reward_scales["effort"] == -3e-5
+
+
 @pytest.mark.parametrize(
     "overrides, words",
     [
