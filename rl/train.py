@@ -398,6 +398,11 @@ def _check_resumable(out: Path, config: TrainConfig) -> None:
         )
 
 
+def _activation(config: TrainConfig) -> type[nn.Module]:
+    """The hidden layers' activation class of ``ppo.activation``."""
+    return nn.Tanh if config.ppo.activation == "tanh" else nn.ReLU
+
+
 def policy_kwargs(config: TrainConfig, mean: list[float], std: list[float]) -> dict[str, Any]:
     """Keyword arguments of SB3's ``MlpPolicy`` for the run."""
     layers = list(config.ppo.net_arch)
@@ -405,7 +410,7 @@ def policy_kwargs(config: TrainConfig, mean: list[float], std: list[float]) -> d
         "features_extractor_class": ObservationNormalizer,
         "features_extractor_kwargs": {"mean": mean, "std": std},
         "net_arch": {"pi": layers, "vf": layers},
-        "activation_fn": nn.Tanh if config.ppo.activation == "tanh" else nn.ReLU,
+        "activation_fn": _activation(config),
         "log_std_init": config.ppo.log_std_init,
     }
 
@@ -426,7 +431,7 @@ def _initial_policy(config: TrainConfig, vec: DummyVecEnv) -> PPO:
         for layer in policy.policy.mlp_extractor.policy_net
         if isinstance(layer, nn.Linear)
     ]
-    activation = nn.Tanh if config.ppo.activation == "tanh" else nn.ReLU
+    activation = _activation(config)
     if tuple(layers) != tuple(config.ppo.net_arch) or policy.policy.activation_fn is not activation:
         raise InvalidTrainConfig(
             f"init_policy: {config.init_policy} has layers {layers} of "
