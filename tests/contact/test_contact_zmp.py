@@ -109,10 +109,10 @@ def test_theorem_8_2_and_corollary_8_1_uniform_partition(seed):
     res = repartition(ige, about, areas)
     assert res.feasible
     load = float(np.abs(ige[:3]).max())
-    for area, w in zip(areas, res.wrenches, strict=True):
-        unloaded = float(np.abs(w).max()) <= 1e-9 * load
-        assert unloaded or ncm_constraint(area, w, tol=5e-5).satisfied
-    assert not all(float(np.abs(w).max()) <= 1e-9 * load for w in res.wrenches)
+    unloaded = [float(np.abs(w).max()) <= 1e-9 * load for w in res.wrenches]
+    assert not all(unloaded)
+    for area, w, off in zip(areas, res.wrenches, unloaded, strict=True):
+        assert off or ncm_constraint(area, w, tol=5e-5).satisfied
 
 
 @settings(max_examples=40, deadline=None)
