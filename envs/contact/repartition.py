@@ -530,13 +530,6 @@ def _status_name(status_val: int) -> str:
     return _STATUS_NAMES.get(status_val, str(status_val))
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors without numpy.cross's per-call overhead."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _solve_osqp(struct: _Structure, changed: bool) -> tuple[int, np.ndarray, int, bool]:
     """Solve the main QP with warm-started OSQP and polishing (:func:`_solve_polished`).
 
@@ -1305,6 +1298,9 @@ def _active_set_search(
     return None, None
 
 
+_ORIGIN = np.zeros(3)
+
+
 def _violation(
     struct: _Structure,
     x_full: np.ndarray,
@@ -1314,8 +1310,7 @@ def _violation(
 ) -> float:
     """``sqrt(|dF|^2 + |dM_about / L|^2)`` (N) of the balance residual of ``x_full[:nx]``."""
     scaled_res = struct.balance @ x_full[: struct.nx] - struct.lower[:6]
-    moved = scaled_res.copy()
-    moved[3:] += _cross(offset, scaled_res[:3])
+    moved = shift_wrench(scaled_res, offset, _ORIGIN)  # M + offset x F
     moved[3:] *= moment_scale
     return force_scale * float(np.sqrt(moved @ moved))
 
