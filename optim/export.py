@@ -40,7 +40,7 @@ class ContactFigures(NamedTuple):
     """Whether eq. 7.8.6 (exact torsion bound) holds everywhere."""
     margins: NDArray[np.float64]  # (N, 10), N and N m
     zmp: NDArray[np.float64]  # (N, 3), nan where the areas are not coplanar and horizontal
-    ncm_points: NDArray[np.float64]  # (N, n_areas, 3), nan where the area is off the ground
+    ncm_points: NDArray[np.float64]  # (N, n_areas, 3), nan where the area carries nothing
 
 
 def world_areas(
@@ -127,8 +127,18 @@ def zmp_guess(problem: PredictiveProblem, x: NDArray[np.float64]) -> NDArray[np.
     return np.concatenate([control.T.ravel(), wrench.T.ravel(), *weights])
 
 
+UNLOADED_SHARE = 1e-6
+"""An area down with a normal force under this share of the body weight carries nothing: the
+solver leaves rounding-sized wrenches there (1e-12 N), whose NCM point, a moment over that
+force, can lie anywhere. Its linear NCM rows are still checked."""
+
+
 def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFigures:
-    """NCM, friction and torsion checks, the ten margins and the ZMP at every node."""
+    """NCM, friction and torsion checks, the ten margins and the ZMP at every node.
+
+    The NCM points, the smallest margin and the largest friction ratio are those of the
+    loaded areas (:data:`UNLOADED_SHARE`).
+    """
     n_nodes, n_areas = solution.active.shape
     margins = np.full((n_nodes, len(MARGIN_NAMES)), np.nan)
     zmp = np.full((n_nodes, 3), np.nan)
@@ -149,13 +159,15 @@ def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFi
             area = areas[a]
             ige[:3] -= w[:3]
             ige[3:] -= w[3:] + np.cross(area.center - com, w[:3])
+            rows = np.asarray(area.constraint_matrix) @ area.to_local(w)
+            worst = max(worst, float(np.max(-rows, initial=0.0)))
+            if area.to_local(w)[2] <= UNLOADED_SHARE * problem.weight:
+                continue  # no NCM point, no friction ratio: moments and forces over ~0
             ncm = ncm_constraint(area, w)
             points[k, a] = ncm.point
             min_margin = min(min_margin, ncm.signed_distance)
             max_ratio = max(max_ratio, friction_constraint(area, w).ratio)
             torsion_ok &= torsion_constraint(area, w).satisfied
-            rows = np.asarray(area.constraint_matrix) @ area.to_local(w)
-            worst = max(worst, float(np.max(-rows, initial=0.0)))
         margins[k] = stability_margins(ige, com, [areas[a] for a in active]).as_array()
         try:
             zmp[k] = zmp_point(ige, com, [areas[a] for a in active])
