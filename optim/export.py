@@ -216,7 +216,9 @@ def dense_motion(
     spline's at each sample; each area's contact wrench (in its frame) is interpolated
     linearly between the nodes around the sample, and the torques are the problem's own
     dynamics with both, so the base residual, zero at the nodes, need not be zero between
-    them. An area counts as down between two nodes where it is down at either. The margins
+    them (it is at the solver's :attr:`~predyn.optim.problem.SolverConfig.interval_points`).
+    Between two nodes an area is down, and carries a wrench, where it is down at both
+    (:meth:`~predyn.optim.problem.PredictiveProblem.interval_wrench_mask`). The margins
     (computed at the nodes) are interpolated linearly, the smaller of the two where one is
     not finite. At the nodes everything equals ``solution`` and ``figures.margins``.
 
@@ -236,7 +238,13 @@ def dense_motion(
     s = (times - nodes[k]) / (nodes[k + 1] - nodes[k])
     n_areas = len(problem.area_names)
     scale = np.tile(problem.wrench_scale, n_areas)[:, None]
+    inside = (s > 0.0) & (s < 1.0)
+    both = np.array([problem.interval_wrench_mask(int(j)) for j in k])  # (T, n)
+    down = np.where(
+        inside[:, None], both, np.where((s >= 1.0)[:, None], solution.active[k + 1], True)
+    )
     local = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * scale  # (6 n, T)
+    local *= np.repeat(down, 6, axis=1).T
     tau = np.empty_like(q)
     world = np.zeros((len(times), n_areas, 6))
     for i in range(len(times)):
@@ -250,8 +258,8 @@ def dense_motion(
             r_a = rot[:, a].reshape(3, 3, order="F")
             world[i, a] = np.concatenate([r_a @ w[:3, a], r_a @ w[3:, a]])
     active = np.where(
-        (s > 0.0)[:, None] & (s < 1.0)[:, None],
-        solution.active[k] | solution.active[k + 1],
+        inside[:, None],
+        both,
         np.where((s >= 1.0)[:, None], solution.active[k + 1], solution.active[k]),
     )
     left, right = figures.margins[k], figures.margins[k + 1]

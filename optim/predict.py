@@ -215,6 +215,7 @@ def solve_final_posture(
             config,
             n_nodes=None,
             n_control=None,
+            interval_points=0,  # static: the spline does not move between the nodes
             print_level=0,
             max_iter=max(config.max_iter, 1000),
             hessian="exact",  # three nodes: the exact Hessian is cheap and converges

@@ -137,6 +137,13 @@ class SolverConfig:
     """Time nodes; ``None`` takes the task's."""
     n_control: int | None = None
     """Control points per coordinate; ``None`` takes the task's."""
+    interval_points: int = 0
+    """Times inside each interval between two nodes at which the base's equilibrium holds as
+    well, evenly spaced (0: at the nodes only). There the coordinates are the spline's and
+    each area's wrench is the line between its two node wrenches, the areas down at only one
+    of the two nodes carrying none (:meth:`PredictiveProblem.interval_wrench_mask`), as the
+    exported reference has them. Without them the motion between nodes is balanced only as
+    far as the spline happens to be."""
     max_iter: int = 3000
     tol: float = 1e-6
     """IPOPT's tolerance on the (scaled) optimality error."""
@@ -214,6 +221,8 @@ class PredictiveProblem:
 
     def __post_init__(self) -> None:
         task, cfg = self.task, self.config
+        if cfg.interval_points < 0:
+            raise ValueError(f"interval_points is {cfg.interval_points}; use 0 or more")
         self.target = np.asarray(self.target, dtype=float)
         self.grid = SplineGrid(
             cfg.n_control or task.n_control, task.duration_s, cfg.n_nodes or task.n_nodes
@@ -370,6 +379,7 @@ class PredictiveProblem:
             effort += effort_k
             discomfort += discomfort_k
             objective_terms.append(effort_k + discomfort_k)
+        constraints += self._interval_equilibrium(control, wrench)
         self.tau_fn = ca.Function("tau_nodes", [self.x], [ca.horzcat(*taus)])  # no target in tau
         self.wrench_fn = ca.Function("world_wrenches", [self.x], [ca.horzcat(*world_wrenches)])
         self.effort_fn = ca.Function("effort", [self.x], [effort])
@@ -424,6 +434,46 @@ class PredictiveProblem:
         (:func:`~predyn.optim.solve.build_solver` splits the Hessian of the Lagrangian by node
         time)."""
         self.lbx, self.ubx = self._bounds(joint_lo, joint_hi)
+
+    def interval_wrench_mask(self, k: int) -> NDArray[np.bool_]:
+        """Areas carrying a wrench strictly between nodes ``k`` and ``k + 1``.
+
+        Those down at both: an area landing at ``k + 1`` is still in the air before it, one
+        lifting after ``k`` already off the ground.
+        """
+        return np.asarray(self.active[k] & self.active[k + 1], dtype=bool)
+
+    def _interval_equilibrium(self, control: Any, wrench: Any) -> list[Constraint]:
+        """The base's equilibrium at :attr:`SolverConfig.interval_points` times an interval.
+
+        At each, the wrenches are the lines between their node values (the areas of
+        :meth:`interval_wrench_mask`).
+        """
+        grid, n_points = self.grid, self.config.interval_points
+        n_areas = len(self.area_names)
+        if n_points <= 0 or n_areas == 0:
+            return []
+        scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, n_areas)
+        scale = ca.DM([self.weight] * 6)
+        rows = []
+        for k in range(grid.n_nodes - 1):
+            mask = ca.DM(np.repeat(self.interval_wrench_mask(k), 6).astype(float))
+            node_fn = self.node_fns[self.node_attachment[k]]
+            for j in range(1, n_points + 1):
+                s = j / (n_points + 1)
+                t = np.array([(1.0 - s) * grid.times[k] + s * grid.times[k + 1]])
+                q, qd, qdd = ((ca.DM(grid.basis(t, d)) @ control).T for d in range(3))
+                w = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * mask
+                tau, *_ = node_fn(q, qd, qdd, ca.reshape(w, 6, n_areas) * scale_w)
+                rows.append(
+                    Constraint(
+                        f"base equilibrium, node {k} + {s:.2f}",
+                        tau[:N_BASE] / scale,
+                        np.zeros(6),
+                        np.zeros(6),
+                    )
+                )
+        return rows
 
     def _zmp_constraints(self, node_wrenches: list[list[Any]], support: Any) -> list[Constraint]:
         """The ZMP method of sec. 4.6 on the ground plane, written on the wrench variables.

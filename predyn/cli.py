@@ -30,7 +30,7 @@ from predyn.envs.human.avatar import (
 )
 from predyn.envs.human.rifle import RIFLES, InvalidRifle, Rifle
 from predyn.rl.cli import add_subcommands as add_rl_subcommands
-from predyn.rl.cli import positive_int
+from predyn.rl.cli import nonnegative_int, positive_int
 
 
 def _add_avatar_arguments(parser: argparse.ArgumentParser) -> None:
@@ -193,6 +193,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         max_iter=args.max_iter,
         print_level=0 if args.quiet else 5,
         hessian_threads=args.hessian_threads,
+        interval_points=args.interval_points,
     )
     out = Path(args.out)
     try:
@@ -309,6 +310,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mu", type=float, default=0.8, help="ground friction coefficient")
     p.add_argument("--max-iter", type=int, default=3000, help="IPOPT iteration limit")
     p.add_argument("--quiet", action="store_true", help="no IPOPT iteration log")
+    p.add_argument(
+        "--interval-points",
+        type=nonnegative_int,
+        default=0,
+        metavar="N",
+        help="times inside each interval between two nodes where the base's equilibrium holds "
+        "too, the wrenches interpolated linearly (default 0: at the nodes only)",
+    )
     p.add_argument(
         "--hessian-threads",
         type=positive_int,

@@ -28,15 +28,24 @@ def _error(command: str, err: Exception) -> int:
     return 2
 
 
-def positive_int(value: str) -> int:
-    """An argparse type: a whole number of at least 1, else a message saying so."""
+def _whole_number(value: str, least: int) -> int:
     try:
         number = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not allowed; use a whole number >= 1")
+    if number < least:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed; use a whole number >= {least}")
     return number
+
+
+def positive_int(value: str) -> int:
+    """An argparse type: a whole number of at least 1, else a message saying so."""
+    return _whole_number(value, 1)
+
+
+def nonnegative_int(value: str) -> int:
+    """An argparse type: a whole number of at least 0, else a message saying so."""
+    return _whole_number(value, 0)
 
 
 def _setting(value: str) -> tuple[str, Any]:
@@ -69,6 +78,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         options["n_control"] = args.control
     if args.hessian_threads is not None:
         options["hessian_threads"] = args.hessian_threads
+    if args.interval_points is not None:
+        options["interval_points"] = args.interval_points
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
         result = build_dataset(args.out, args.task, plan, options, args.address, progress=print)
@@ -194,6 +205,12 @@ def add_subcommands(subparsers: Any) -> None:
     p.add_argument("--nodes", type=positive_int, help="time nodes (default: the task's)")
     p.add_argument(
         "--control", type=positive_int, help="B-spline control points (default: the task's)"
+    )
+    p.add_argument(
+        "--interval-points",
+        type=nonnegative_int,
+        metavar="N",
+        help="times between two nodes where the base's equilibrium holds too (default: 0)",
     )
     p.add_argument("--max-iter", type=positive_int, default=1500, help="IPOPT iteration limit")
     p.add_argument(

@@ -46,7 +46,15 @@ MANIFEST_SCHEMA = 1
 SOLVED_TASKS = ("aim", "kneel")
 """Tasks a dataset can be built for. Prone is solved as a chain of three problems (about a
 quarter of an hour a target, ``predict_chain``), not by one problem per sample."""
-SOLVER_OPTIONS = ("n_nodes", "n_control", "max_iter", "azimuth_deg", "mu", "hessian_threads")
+SOLVER_OPTIONS = (
+    "n_nodes",
+    "n_control",
+    "interval_points",
+    "max_iter",
+    "azimuth_deg",
+    "mu",
+    "hessian_threads",
+)
 """Fields of :class:`predyn.optim.problem.SolverConfig` a dataset may set."""
 
 

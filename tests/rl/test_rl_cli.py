@@ -27,6 +27,8 @@ def test_help(command):
     [
         (["dataset", "aim", "--out", "x", "--grid", "0", "1", "1"], "use a whole number >= 1"),
         (["dataset", "prone", "--out", "x"], "invalid choice: 'prone'"),
+        (["dataset", "kneel", "--out", "x", "--interval-points", "-1"], "whole number >= 0"),
+        (["solve", "kneel", "--interval-points", "one"], "'one' is not a whole number"),
         (["dataset", "aim", "--out", "x", "--grid", "1", "1", "1", "--samples", "3"],
          "not allowed with argument"),
         (["train", "aim", "--set", "learning_rate"], "is not KEY=VALUE"),
