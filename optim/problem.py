@@ -138,12 +138,14 @@ class SolverConfig:
     n_control: int | None = None
     """Control points per coordinate; ``None`` takes the task's."""
     interval_points: int = 0
-    """Times inside each interval between two nodes at which the base's equilibrium holds as
-    well, evenly spaced (0: at the nodes only). There the coordinates are the spline's and
-    each area's wrench is the line between its two node wrenches, the areas down at only one
-    of the two nodes carrying none (:meth:`PredictiveProblem.interval_wrench_mask`), as the
-    exported reference has them. Without them the motion between nodes is balanced only as
-    far as the spline happens to be."""
+    """Times inside each interval between two nodes at which the base's equilibrium and the
+    torque limits hold as well, evenly spaced (0: at the nodes only). There the coordinates
+    are the spline's and each area's wrench is the line between its two node wrenches, the
+    areas down at only one of the two nodes carrying none
+    (:meth:`PredictiveProblem.interval_wrench_mask`), as the exported reference has them.
+    Without them the motion between the nodes is balanced, and within the joints' strength,
+    only as far as the spline happens to be (the 15-node kneel: off balance by a median of
+    11 % of the body weight, torques up to 3.9 times a joint's limit)."""
     max_iter: int = 3000
     tol: float = 1e-6
     """IPOPT's tolerance on the (scaled) optimality error."""
@@ -379,7 +381,7 @@ class PredictiveProblem:
             effort += effort_k
             discomfort += discomfort_k
             objective_terms.append(effort_k + discomfort_k)
-        constraints += self._interval_equilibrium(control, wrench)
+        constraints += self._interval_dynamics(control, wrench)
         self.tau_fn = ca.Function("tau_nodes", [self.x], [ca.horzcat(*taus)])  # no target in tau
         self.wrench_fn = ca.Function("world_wrenches", [self.x], [ca.horzcat(*world_wrenches)])
         self.effort_fn = ca.Function("effort", [self.x], [effort])
@@ -443,16 +445,17 @@ class PredictiveProblem:
         """
         return np.asarray(self.active[k] & self.active[k + 1], dtype=bool)
 
-    def _interval_equilibrium(self, control: Any, wrench: Any) -> list[Constraint]:
-        """The base's equilibrium at :attr:`SolverConfig.interval_points` times an interval.
+    def _interval_dynamics(self, control: Any, wrench: Any) -> list[Constraint]:
+        """The base's equilibrium and the torque limits at the interval points.
 
-        At each, the wrenches are the lines between their node values (the areas of
-        :meth:`interval_wrench_mask`).
+        At each of :attr:`SolverConfig.interval_points` times an interval, the wrenches are
+        the lines between their node values (the areas of :meth:`interval_wrench_mask`).
         """
         grid, n_points = self.grid, self.config.interval_points
         n_areas = len(self.area_names)
         if n_points <= 0 or n_areas == 0:
             return []
+        torque_lo, torque_hi = self.human.mj_model.actuator_ctrlrange.T
         scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, n_areas)
         scale = ca.DM([self.weight] * 6)
         rows = []
@@ -465,14 +468,13 @@ class PredictiveProblem:
                 q, qd, qdd = ((ca.DM(grid.basis(t, d)) @ control).T for d in range(3))
                 w = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * mask
                 tau, *_ = node_fn(q, qd, qdd, ca.reshape(w, 6, n_areas) * scale_w)
-                rows.append(
-                    Constraint(
-                        f"base equilibrium, node {k} + {s:.2f}",
-                        tau[:N_BASE] / scale,
-                        np.zeros(6),
-                        np.zeros(6),
+                at = f"node {k} + {s:.2f}"
+                zero = np.zeros(N_BASE)
+                rows.append(Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero))
+                if self.config.torque_limits:
+                    rows.append(
+                        Constraint(f"torque limits, {at}", tau[N_BASE:], torque_lo, torque_hi)
                     )
-                )
         return rows
 
     def _zmp_constraints(self, node_wrenches: list[list[Any]], support: Any) -> list[Constraint]:

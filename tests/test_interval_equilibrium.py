@@ -1,5 +1,6 @@
-"""The base's equilibrium between the nodes (``SolverConfig.interval_points``), against
-Pinocchio's inverse dynamics at those times, and the reference's wrenches there."""
+"""The base's equilibrium and the torque limits between the nodes
+(``SolverConfig.interval_points``), against Pinocchio's inverse dynamics at those times, and
+the reference's wrenches there."""
 
 import casadi as ca
 import numpy as np
@@ -38,17 +39,18 @@ def _some_motion(problem, seed=0):
     return np.clip(x, problem.lbx, problem.ubx)  # areas off the ground carry nothing
 
 
-def test_the_rows_are_the_base_rows_of_pinocchio_between_the_nodes(human, kneel):
+def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel):
     problem = kneel
     grid = problem.grid
     plain = PredictiveProblem(human, KNEEL, np.array(KNEEL.default_target), SolverConfig(**GRID))
-    assert problem.g.shape[0] - plain.g.shape[0] == 6 * 2 * (grid.n_nodes - 1)
+    assert problem.g.shape[0] - plain.g.shape[0] == problem.nv * 2 * (grid.n_nodes - 1)
     names = [c.label for c in problem.constraints]
     x = _some_motion(problem)
     g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
     g = g.ravel()
     starts = np.cumsum([0] + [c.g.shape[0] for c in problem.constraints])
     control, wrench = problem.unpack(x)
+    lo, hi = human.mj_model.actuator_ctrlrange.T
     landing, checked = 0, 0
     for k in range(grid.n_nodes - 1):
         down = problem.active[k] & problem.active[k + 1]
@@ -56,6 +58,10 @@ def test_the_rows_are_the_base_rows_of_pinocchio_between_the_nodes(human, kneel)
         for s in (1 / 3, 2 / 3):
             i = names.index(f"base equilibrium, node {k} + {s:.2f}")
             rows = g[starts[i] : starts[i + 1]]
+            j = names.index(f"torque limits, node {k} + {s:.2f}")
+            torques = g[starts[j] : starts[j + 1]]
+            np.testing.assert_array_equal(problem.lbg[starts[j] : starts[j + 1]], lo)
+            np.testing.assert_array_equal(problem.ubg[starts[j] : starts[j + 1]], hi)
             t = np.array([(1 - s) * grid.times[k] + s * grid.times[k + 1]])
             q, qd, qdd = (grid.basis(t, d)[0] @ control for d in range(3))
             qpos = qpos_from_coordinates(q, problem.base)
@@ -77,6 +83,8 @@ def test_the_rows_are_the_base_rows_of_pinocchio_between_the_nodes(human, kneel)
             expected = np.concatenate([tau[:3], e.T @ tau[3:6]]) / problem.weight
             atol = 1e-9 * (1.0 + np.abs(expected).max())
             np.testing.assert_allclose(rows, expected, rtol=0, atol=atol)
+            scale = 1.0 + np.abs(tau).max()
+            np.testing.assert_allclose(torques, tau[N_BASE:], rtol=0, atol=1e-9 * scale)
             checked += 1
     assert checked == 2 * (grid.n_nodes - 1)
     assert landing > 0  # the kneel schedule lands areas between some nodes
