@@ -82,7 +82,15 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         options["interval_points"] = args.interval_points
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
-        result = build_dataset(args.out, args.task, plan, options, args.address, progress=print)
+        result = build_dataset(
+            args.out,
+            args.task,
+            plan,
+            options,
+            args.address,
+            progress=print,
+            warm_from=args.warm_from or (),
+        )
     except InvalidDataset as err:
         return _error("dataset", err)
     if result.converged == 0:
@@ -205,6 +213,13 @@ def add_subcommands(subparsers: Any) -> None:
     p.add_argument("--nodes", type=positive_int, help="time nodes (default: the task's)")
     p.add_argument(
         "--control", type=positive_int, help="B-spline control points (default: the task's)"
+    )
+    p.add_argument(
+        "--warm-from",
+        nargs="+",
+        metavar="DATASET",
+        help="other datasets of this task and solver options whose solved samples warm-start "
+        "this one's too (e.g. a held-out set from the training grid: no cold solve)",
     )
     p.add_argument(
         "--interval-points",

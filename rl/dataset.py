@@ -13,7 +13,9 @@ A sample's folder is written as ``0000.partial`` and renamed when complete, so r
 same command skips the finished samples and redoes one that was interrupted. Each solve is
 warm-started from the nearest solved sample of the same avatar (seed sec. 5.14: neighbouring
 targets have neighbouring optima); the first solve of an avatar starts from the
-inverse-kinematics guess, from the sample nearest the middle of the box.
+inverse-kinematics guess, from the sample nearest the middle of the box. ``warm_from`` adds
+the solved samples of other datasets of the same task and solver options as neighbours (a
+held-out set warm-started from the training grid: no cold solve).
 
 Samples run in this process by default; with ``address`` they run as Ray tasks (``ray.init(
 address=address)``; ``"local"`` starts a Ray instance on this machine). A task gets its inputs
@@ -423,12 +425,14 @@ def build_dataset(
     solver_options: dict[str, Any] | None = None,
     address: str | None = None,
     progress: Callable[[str], object] = print,
+    warm_from: Sequence[str | Path] = (),
 ) -> DatasetResult:
     """Solve every sample of ``plan`` not yet finished in ``out``; see the module docstring.
 
     Raises:
-        InvalidDataset: a task without a solver, an unknown solver option, or a folder that
-            holds a dataset of another plan.
+        InvalidDataset: a task without a solver, an unknown solver option, a folder that
+            holds a dataset of another plan, or a ``warm_from`` folder that is no dataset of
+            this task and these solver options.
     """
     if task not in SOLVED_TASKS:
         raise InvalidDataset(
@@ -467,6 +471,10 @@ def build_dataset(
         for k, r in finished.items()
         if k in by_id and r.get("success") and (folder / SAMPLES / k / "solution.npz").exists()
     }
+    solutions = {k: folder / SAMPLES / k / "solution.npz" for k in solved}
+    for other in warm_from:
+        for key, sample, path in _solved_elsewhere(Path(other), manifest):
+            solved[key], solutions[key] = sample, path
     pending = [s for s in plan if s.id not in finished]
     skipped = len(plan) - len(pending)
     progress(
@@ -489,26 +497,22 @@ def build_dataset(
                 chosen = _next_sample(pending, solved, cold)
                 if chosen is None:
                     break
-                sample, warm_from = chosen
+                sample, source = chosen
                 pending.remove(sample)
-                warm = (
-                    None
-                    if warm_from is None
-                    else (folder / SAMPLES / warm_from / "solution.npz").read_bytes()
-                )
-                running[sample.id] = warm_from
+                warm = None if source is None else solutions[source].read_bytes()
+                running[sample.id] = source
                 progress(
                     f"sample {sample.id}: target {list(sample.target)} m, {sample.avatar}, "
-                    + ("cold start" if warm_from is None else f"warm start from {warm_from}")
+                    + ("cold start" if source is None else f"warm start from {source}")
                 )
                 runner.submit(sample.id, (task, sample.target, sample.avatar, options, warm))
             key, result = runner.next()
-            warm_from = running.pop(key)
-            report = _write_sample(folder, key, result, warm_from)
+            report = _write_sample(folder, key, result, running.pop(key))
             status[key] = _sample_status(report)
             _write_json(manifest_path, manifest)
             if report.get("success"):
                 solved[key] = by_id[key]
+                solutions[key] = folder / SAMPLES / key / "solution.npz"
             done_now += 1
             elapsed = time.perf_counter() - start
             left = len(pending) + len(running)
@@ -527,6 +531,32 @@ def build_dataset(
     converged = sum(1 for s in status.values() if s["success"])
     progress(f"done: {converged}/{len(plan)} converged; manifest {manifest_path}")
     return DatasetResult(folder, done_now, skipped, converged, len(plan))
+
+
+def _solved_elsewhere(
+    other: Path, manifest: dict[str, Any]
+) -> Iterator[tuple[str, PlannedSample, Path]]:
+    """The converged samples of dataset ``other`` as warm starts: ``(other/id, plan, file)``.
+
+    Raises:
+        InvalidDataset: ``other`` is no dataset, or one of another task or solver options.
+    """
+    try:
+        theirs = json.loads((other / MANIFEST).read_text())
+    except (OSError, ValueError):
+        raise InvalidDataset(f"warm_from: {other} is not a dataset folder") from None
+    differences = [k for k in ("task", "solver") if theirs.get(k) != manifest[k]]
+    if differences:
+        raise InvalidDataset(
+            f"warm_from: {other} is a dataset of another {', '.join(differences)} "
+            f"({theirs.get('task')}, {theirs.get('solver')})"
+        )
+    finished = _finished(other)
+    for s in theirs["samples"]:
+        path = other / SAMPLES / s["id"] / "solution.npz"
+        if finished.get(s["id"], {}).get("success") and path.exists():
+            sample = PlannedSample(s["id"], tuple(s["target"]), s["avatar"])
+            yield f"{other.name}/{s['id']}", sample, path
 
 
 def _sample_status(report: dict[str, Any]) -> dict[str, Any]:

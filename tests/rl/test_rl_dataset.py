@@ -71,6 +71,40 @@ def test_neighbours_warm_start_each_other(aim_dataset):
     assert all(v["success"] for v in manifest["status"].values())
 
 
+def test_another_dataset_warm_starts_this_one(aim_dataset, tmp_path):
+    """A held-out target between the fixture's two: warm-started from the nearer of them, no
+    cold solve; a dataset of other solver options is refused as a source."""
+    from conftest import COARSE_SOLVER, TWO_TARGETS
+
+    middle = tuple(0.7 * np.asarray(TWO_TARGETS[0]) + 0.3 * np.asarray(TWO_TARGETS[1]))
+    plan = plan_samples(middle, middle, grid=(1, 1, 1))
+    with pytest.raises(InvalidDataset, match="another solver"):
+        build_dataset(
+            tmp_path / "other",
+            "aim",
+            plan,
+            {**COARSE_SOLVER, "n_nodes": 4},
+            warm_from=[aim_dataset],
+        )
+    with pytest.raises(InvalidDataset, match="not a dataset folder"):
+        build_dataset(tmp_path / "none", "aim", plan, COARSE_SOLVER, warm_from=[tmp_path])
+    lines: list[str] = []
+    result = build_dataset(
+        tmp_path / "held_out",
+        "aim",
+        plan,
+        COARSE_SOLVER,
+        progress=lines.append,
+        warm_from=[aim_dataset],
+    )
+    assert result.converged == 1, lines
+    (sample,) = load_dataset(tmp_path / "held_out")
+    assert sample.report["warm_from"] == f"{aim_dataset.name}/0000"
+    first = load_dataset(aim_dataset)[0]
+    assert sample.report["iterations"] < first.report["iterations"]  # the cold one's
+    assert not any("cold start" in line for line in lines)
+
+
 class Interrupt(KeyboardInterrupt):
     pass
 
