@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 from scipy.optimize import lsq_linear
 
 from predyn.envs.contact import (
+    UNLOADED_SHARE,
     ContactArea,
     NonCoplanarAreas,
     friction_constraint,
@@ -127,12 +128,6 @@ def zmp_guess(problem: PredictiveProblem, x: NDArray[np.float64]) -> NDArray[np.
     return np.concatenate([control.T.ravel(), wrench.T.ravel(), *weights])
 
 
-UNLOADED_SHARE = 1e-6
-"""An area down with a normal force under this share of the body weight carries nothing: the
-solver leaves rounding-sized wrenches there (1e-12 N), whose NCM point, a moment over that
-force, can lie anywhere. Its linear NCM rows are still checked."""
-
-
 def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFigures:
     """NCM, friction and torsion checks, the ten margins and the ZMP at every node.
 
@@ -162,7 +157,7 @@ def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFi
             rows = np.asarray(area.constraint_matrix) @ area.to_local(w)
             worst = max(worst, float(np.max(-rows, initial=0.0)))
             if area.to_local(w)[2] <= UNLOADED_SHARE * problem.weight:
-                continue  # no NCM point, no friction ratio: moments and forces over ~0
+                continue  # no NCM point, no friction ratio (its linear rows are checked)
             ncm = ncm_constraint(area, w)
             points[k, a] = ncm.point
             min_margin = min(min_margin, ncm.signed_distance)

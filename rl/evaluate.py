@@ -14,10 +14,12 @@ effort                      dynamic effort ``int_0^T sum_j tau_j^2 dt``, N^2 m^2
                             the environment's torques after the NCM re-partition)
 discomfort                  ``int_0^T`` joint discomfort (eq. 5.11.1, k = 5, scale 1) ``dt``
 min_ncm_margin_m            smallest signed distance of an NCM point inside its contact area
-                            (areas as horizontal rectangles at their sites), m
-infeasible_contact_share    share of frames (policy: control steps; solver: nodes) whose
-                            contact wrenches break NCM, friction or torsion (policy: no
-                            feasible re-partition)
+                            (areas as horizontal rectangles at their sites; areas carrying
+                            nothing have none), m
+infeasible_contact_share    share of frames (policy: control steps; solver: the reference's
+                            samples, nodes and 100 Hz between them) whose contact wrenches
+                            break NCM, friction or torsion on those horizontal rectangles
+                            (policy: no feasible re-partition)
 fell                        1 when the episode ended early (fall, lost tracking, divergence)
 joint_error_deg             mean over steps of the RMS joint-angle error against the
                             reference, deg (solver: 0)
@@ -53,7 +55,7 @@ from numpy.typing import NDArray  # noqa: E402
 
 from predyn.envs import rewards  # noqa: E402
 from predyn.envs.base_env import GROUND_MU, PredynEnv  # noqa: E402
-from predyn.envs.contact import ContactArea  # noqa: E402
+from predyn.envs.contact import UNLOADED_SHARE, ContactArea  # noqa: E402
 from predyn.envs.contact.ncm import linear_constraints_satisfied, ncm_constraint  # noqa: E402
 from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
 from predyn.envs.recording import record_motion  # noqa: E402
@@ -182,7 +184,10 @@ def motion_figures(
         mujoco.mj_kinematics(model, data)
         areas = _areas_at(env, data)
         for i in np.flatnonzero(motion.active[k]):
-            margin = min(margin, ncm_constraint(areas[i], motion.wrenches[k, i]).signed_distance)
+            wrench = motion.wrenches[k, i]
+            if areas[i].to_local(wrench)[2] <= UNLOADED_SHARE * env.body_weight_n:
+                continue  # carries nothing: no NCM point
+            margin = min(margin, ncm_constraint(areas[i], wrench).signed_distance)
     return {
         "aim_error_deg": aim,
         "effort": effort,
@@ -193,7 +198,7 @@ def motion_figures(
 
 
 def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
-    """The reference's nodes as a :class:`Motion` (contact rows checked at every node)."""
+    """The reference's samples as a :class:`Motion` (contact rows checked at every one)."""
     data = mujoco.MjData(env.model)
     feasible = np.ones(len(reference.times), dtype=bool)
     index = [reference.area_names.index(a) for a in env.area_names]

@@ -9,6 +9,7 @@ from predyn.envs.contact.feasibility import (
 )
 from predyn.envs.contact.margins import StabilityMargins, margin_array, stability_margins
 from predyn.envs.contact.ncm import (
+    UNLOADED_SHARE,
     FrictionCheck,
     InfeasibleContact,
     NCMCheck,
@@ -44,6 +45,7 @@ __all__ = [
     "StabilityMargins",
     "SupportRegion",
     "TorsionCheck",
+    "UNLOADED_SHARE",
     "ZMPCheck",
     "ZMPMargins",
     "ZMPPartition",

@@ -101,6 +101,12 @@ def nearest_polygon_point(area: ContactArea, point_in_plane: np.ndarray) -> np.n
     return nearest[int(np.argmin(np.linalg.norm(nearest - p, axis=1)))]
 
 
+UNLOADED_SHARE = 1e-6
+"""An area down with a normal force under this share of the body weight carries nothing, for
+the figures that describe a motion: solvers leave rounding-sized wrenches there (1e-12 N),
+whose NCM point, a moment over that force, can lie anywhere."""
+
+
 def ncm_constraint(area: ContactArea, wrench: np.ndarray, tol: float = 1e-9) -> NCMCheck:
     """NCM constraint (def. 7.2, eq. 7.7.16) of one contact wrench.
 

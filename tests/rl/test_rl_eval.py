@@ -48,7 +48,11 @@ def test_eval_from_the_task_start_and_bad_options(
     tmp_path, tiny_run, held_out_reference, training_reference
 ):
     result = evaluate(
-        tiny_run.policy, [held_out_reference], tmp_path, start="task", record=False,
+        tiny_run.policy,
+        [held_out_reference],
+        tmp_path,
+        start="task",
+        record=False,
         progress=lambda _: None,
     )
     assert result["start"] == "task" and not (tmp_path / "side_by_side.rrd").exists()
@@ -58,3 +62,32 @@ def test_eval_from_the_task_start_and_bad_options(
     assert training["references_are"] == "training"
     with pytest.raises(InvalidEvaluation, match="start: 'middle'"):
         evaluate(tiny_run.policy, [held_out_reference], tmp_path, start="middle")
+
+
+def test_an_area_down_but_unloaded_has_no_ncm_margin():
+    """A rounding-sized wrench (its moment a million times its force) puts its NCM point
+    metres away; the motion's smallest margin is the loaded area's."""
+    import gymnasium as gym
+    import numpy as np
+
+    from predyn.rl.evaluate import Motion, motion_figures
+
+    env = gym.make("predyn/Aim-v0").unwrapped
+    env.reset(seed=0)
+    n = len(env.area_names)
+    qpos = np.tile(env.data.qpos, (2, 1))
+    wrenches = np.zeros((2, n, 6))
+    wrenches[:, 0, 2] = env.body_weight_n  # at the centre of the first area
+    active = np.zeros((2, n), dtype=bool)
+    active[:, :2] = True
+    figures = {}
+    for tiny in (None, 1e-14):
+        if tiny is not None:
+            wrenches[:, 1] = tiny * np.array([0, 0, 1.0, 1e6, 1e6, 0])
+        motion = Motion(
+            np.array([0.0, 0.1]), qpos, np.zeros((2, 49)), wrenches, active, np.ones(2, dtype=bool)
+        )
+        figures[tiny] = motion_figures(env, motion, np.array([10.0, 0, 1.45]), 0.1)
+    loaded = figures[None]["min_ncm_margin_m"]
+    assert 0.0 < loaded < 0.2  # the first area's centre: its half width or length
+    assert figures[1e-14]["min_ncm_margin_m"] == loaded
