@@ -11,9 +11,9 @@ from numpy.typing import NDArray
 from scipy.optimize import lsq_linear
 
 from predyn.envs.contact import (
-    UNLOADED_SHARE,
     ContactArea,
     NonCoplanarAreas,
+    carries_load,
     friction_constraint,
     ncm_constraint,
     shift_wrench,
@@ -132,7 +132,7 @@ def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFi
     """NCM, friction and torsion checks, the ten margins and the ZMP at every node.
 
     The NCM points, the smallest margin and the largest friction ratio are those of the
-    loaded areas (:data:`UNLOADED_SHARE`).
+    loaded areas (:func:`~predyn.envs.contact.carries_load`).
     """
     n_nodes, n_areas = solution.active.shape
     margins = np.full((n_nodes, len(MARGIN_NAMES)), np.nan)
@@ -156,7 +156,7 @@ def contact_figures(problem: PredictiveProblem, solution: Solution) -> ContactFi
             ige[3:] -= w[3:] + np.cross(area.center - com, w[:3])
             rows = np.asarray(area.constraint_matrix) @ area.to_local(w)
             worst = max(worst, float(np.max(-rows, initial=0.0)))
-            if area.to_local(w)[2] <= UNLOADED_SHARE * problem.weight:
+            if not carries_load(area, w, problem.weight):
                 continue  # no NCM point, no friction ratio (its linear rows are checked)
             ncm = ncm_constraint(area, w)
             points[k, a] = ncm.point
@@ -233,13 +233,14 @@ def dense_motion(
     s = (times - nodes[k]) / (nodes[k + 1] - nodes[k])
     n_areas = len(problem.area_names)
     scale = np.tile(problem.wrench_scale, n_areas)[:, None]
-    inside = (s > 0.0) & (s < 1.0)
-    both = np.array([problem.interval_wrench_mask(int(j)) for j in k])  # (T, n)
-    down = np.where(
-        inside[:, None], both, np.where((s >= 1.0)[:, None], solution.active[k + 1], True)
+    between = np.array([problem.interval_wrench_mask(j) for j in range(len(nodes) - 1)])
+    active = np.where(
+        ((s > 0.0) & (s < 1.0))[:, None],
+        between[k],
+        np.where((s >= 1.0)[:, None], solution.active[k + 1], solution.active[k]),
     )
     local = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * scale  # (6 n, T)
-    local *= np.repeat(down, 6, axis=1).T
+    local *= np.repeat(active, 6, axis=1).T  # only the areas down carry a wrench
     tau = np.empty_like(q)
     world = np.zeros((len(times), n_areas, 6))
     for i in range(len(times)):
@@ -252,11 +253,6 @@ def dense_motion(
         for a in range(n_areas):
             r_a = rot[:, a].reshape(3, 3, order="F")
             world[i, a] = np.concatenate([r_a @ w[:3, a], r_a @ w[3:, a]])
-    active = np.where(
-        inside[:, None],
-        both,
-        np.where((s >= 1.0)[:, None], solution.active[k + 1], solution.active[k]),
-    )
     left, right = figures.margins[k], figures.margins[k + 1]
     both = np.isfinite(left) & np.isfinite(right)
     with np.errstate(invalid="ignore"):

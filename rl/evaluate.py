@@ -55,7 +55,7 @@ from numpy.typing import NDArray  # noqa: E402
 
 from predyn.envs import rewards  # noqa: E402
 from predyn.envs.base_env import GROUND_MU, PredynEnv  # noqa: E402
-from predyn.envs.contact import UNLOADED_SHARE, ContactArea  # noqa: E402
+from predyn.envs.contact import ContactArea, carries_load  # noqa: E402
 from predyn.envs.contact.ncm import linear_constraints_satisfied, ncm_constraint  # noqa: E402
 from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
 from predyn.envs.recording import record_motion  # noqa: E402
@@ -185,8 +185,8 @@ def motion_figures(
         areas = _areas_at(env, data)
         for i in np.flatnonzero(motion.active[k]):
             wrench = motion.wrenches[k, i]
-            if areas[i].to_local(wrench)[2] <= UNLOADED_SHARE * env.body_weight_n:
-                continue  # carries nothing: no NCM point
+            if not carries_load(areas[i], wrench, env.body_weight_n):
+                continue  # no NCM point
             margin = min(margin, ncm_constraint(areas[i], wrench).signed_distance)
     return {
         "aim_error_deg": aim,

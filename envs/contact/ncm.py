@@ -107,6 +107,14 @@ the figures that describe a motion: solvers leave rounding-sized wrenches there 
 whose NCM point, a moment over that force, can lie anywhere."""
 
 
+def carries_load(area: ContactArea, wrench: np.ndarray, body_weight_n: float) -> bool:
+    """Whether ``wrench`` pushes on ``area`` with over :data:`UNLOADED_SHARE` of the weight.
+
+    Only then do its NCM point and friction ratio mean something.
+    """
+    return bool(area.to_local(wrench)[2] > UNLOADED_SHARE * body_weight_n)
+
+
 def ncm_constraint(area: ContactArea, wrench: np.ndarray, tol: float = 1e-9) -> NCMCheck:
     """NCM constraint (def. 7.2, eq. 7.7.16) of one contact wrench.
 
