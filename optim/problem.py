@@ -458,6 +458,7 @@ class PredictiveProblem:
         torque_lo, torque_hi = self.human.mj_model.actuator_ctrlrange.T
         scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, n_areas)
         scale = ca.DM([self.weight] * 6)
+        zero = np.zeros(N_BASE)
         rows = []
         for k in range(grid.n_nodes - 1):
             mask = ca.DM(np.repeat(self.interval_wrench_mask(k), 6).astype(float))
@@ -469,7 +470,6 @@ class PredictiveProblem:
                 w = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * mask
                 tau, *_ = node_fn(q, qd, qdd, ca.reshape(w, 6, n_areas) * scale_w)
                 at = f"node {k} + {s:.2f}"
-                zero = np.zeros(N_BASE)
                 rows.append(Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero))
                 if self.config.torque_limits:
                     rows.append(

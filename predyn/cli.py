@@ -315,8 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=nonnegative_int,
         default=0,
         metavar="N",
-        help="times inside each interval between two nodes where the base's equilibrium holds "
-        "too, the wrenches interpolated linearly (default 0: at the nodes only)",
+        help="times inside each interval between two nodes where the base's equilibrium and "
+        "the torque limits hold too, the wrenches interpolated linearly (default 0: at the "
+        "nodes only)",
     )
     p.add_argument(
         "--hessian-threads",

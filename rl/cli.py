@@ -225,7 +225,8 @@ def add_subcommands(subparsers: Any) -> None:
         "--interval-points",
         type=nonnegative_int,
         metavar="N",
-        help="times between two nodes where the base's equilibrium holds too (default: 0)",
+        help="times between two nodes where the base's equilibrium and the torque limits hold "
+        "too (default: 0)",
     )
     p.add_argument("--max-iter", type=positive_int, default=1500, help="IPOPT iteration limit")
     p.add_argument(

@@ -320,9 +320,14 @@ def _manifest(
     }
 
 
+def _other_problem(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """The keys (task, solver options) in which two manifests' problems differ."""
+    return [k for k in ("task", "solver") if old.get(k) != new[k]]
+
+
 def _same_plan(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """The keys in which an existing manifest's plan differs from this one."""
-    differences = [k for k in ("task", "solver") if old.get(k) != new[k]]
+    differences = _other_problem(old, new)
     old_samples = [(s["id"], tuple(s["target"]), s["avatar"]) for s in old.get("samples", [])]
     new_samples = [(s["id"], tuple(s["target"]), s["avatar"]) for s in new["samples"]]
     if old_samples != new_samples:
@@ -340,6 +345,14 @@ def _finished(folder: Path) -> dict[str, dict[str, Any]]:
             if sample.is_dir() and not sample.name.endswith(PARTIAL_SUFFIX) and report.exists():
                 out[sample.name] = json.loads(report.read_text())
     return out
+
+
+def _solutions(folder: Path, finished: dict[str, dict[str, Any]]) -> dict[str, Path]:
+    """The solution files of the converged samples among ``finished``, by sample id."""
+    paths = {
+        k: folder / SAMPLES / k / "solution.npz" for k, r in finished.items() if r.get("success")
+    }
+    return {k: p for k, p in paths.items() if p.exists()}
 
 
 def _write_sample(
@@ -466,12 +479,8 @@ def build_dataset(
     status = {k: _sample_status(r) for k, r in finished.items() if k in by_id}
     manifest["status"] = status
     _write_json(manifest_path, manifest)
-    solved = {
-        k: by_id[k]
-        for k, r in finished.items()
-        if k in by_id and r.get("success") and (folder / SAMPLES / k / "solution.npz").exists()
-    }
-    solutions = {k: folder / SAMPLES / k / "solution.npz" for k in solved}
+    solutions = {k: p for k, p in _solutions(folder, finished).items() if k in by_id}
+    solved = {k: by_id[k] for k in solutions}
     for other in warm_from:
         for key, sample, path in _solved_elsewhere(Path(other), manifest):
             solved[key], solutions[key] = sample, path
@@ -545,18 +554,17 @@ def _solved_elsewhere(
         theirs = json.loads((other / MANIFEST).read_text())
     except (OSError, ValueError):
         raise InvalidDataset(f"warm_from: {other} is not a dataset folder") from None
-    differences = [k for k in ("task", "solver") if theirs.get(k) != manifest[k]]
+    differences = _other_problem(theirs, manifest)
     if differences:
         raise InvalidDataset(
             f"warm_from: {other} is a dataset of another {', '.join(differences)} "
             f"({theirs.get('task')}, {theirs.get('solver')})"
         )
-    finished = _finished(other)
+    solutions = _solutions(other, _finished(other))
     for s in theirs["samples"]:
-        path = other / SAMPLES / s["id"] / "solution.npz"
-        if finished.get(s["id"], {}).get("success") and path.exists():
+        if s["id"] in solutions:
             sample = PlannedSample(s["id"], tuple(s["target"]), s["avatar"])
-            yield f"{other.name}/{s['id']}", sample, path
+            yield f"{other.name}/{s['id']}", sample, solutions[s["id"]]
 
 
 def _sample_status(report: dict[str, Any]) -> dict[str, Any]:
