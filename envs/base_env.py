@@ -478,8 +478,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
 
         The bodies of the task's areas may touch it anywhere. A contact of another body is
         allowed where it lies on one of the task's areas (its rectangle, within
-        :data:`AREA_CONTACT_SLACK_M`): under a kneeling knee the end of the thigh touches the
-        ground beside the shank, and both are the knee.
+        :data:`AREA_CONTACT_SLACK_M`): deep in the ground, or tilted, a kneeling knee may touch
+        with the end of the thigh beside the shank, and both are the knee.
         """
         d = self.data
         ncon = d.ncon

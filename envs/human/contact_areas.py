@@ -50,6 +50,10 @@ GROUND_SITES = (
 )
 """Sites kept at or above the ground at every node of a predicted motion (and in the IK
 postures)."""
+KNEE_AREA_OFFSET = (0.05, 0.0, -0.05)
+"""Centre of a knee's contact area from the knee joint centre, m for a 1.75 m stature, in the
+shank's frame: on the front of the shin (the tibial tuberosity), the shank's collision capsule
+starting there (:mod:`~predyn.envs.human.mjcf`)."""
 ROUNDED_CONTACT_CONE_DEG = 35.0
 """How far from vertical the normal of a rounded contact area (knee, elbow, hip, rifle butt)
 may tilt while it is on the ground."""
@@ -179,7 +183,7 @@ def body_contact_areas(plan: BodyPlan, rifle: Rifle) -> list[BodyContactArea]:
             BodyContactArea(
                 f"{side}_knee",
                 f"{side}_shank",
-                _local(plan, f"{side}_shank", kjc + np.array([0.05 * k, 0.0, -0.05 * k])),
+                _local(plan, f"{side}_shank", kjc + k * np.array(KNEE_AREA_OFFSET)),
                 z,
                 -x,
                 (0.1 * k, 0.1 * k),

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from predyn.envs.human.anthropometry import Inertia
 from predyn.envs.human.avatar import Avatar
 from predyn.envs.human.contact_areas import (
+    KNEE_AREA_OFFSET,
     RIFLE_BODY,
     BodyContactArea,
     body_contact_areas,
@@ -133,13 +134,19 @@ def _shapes(el: ET.Element, body: BodySpec, plan: BodyPlan, k: float) -> None:
         radius = {"upper_arm": 0.045, "forearm": 0.035, "thigh": 0.07, "shank": 0.05}[part]
         end = {"upper_arm": "EJC", "forearm": "WJC", "thigh": "KJC", "shank": "AJC"}[part]
         rgba = SKIN if part == "forearm" else CLOTH
+        # At the knee the thigh ends one radius above the joint centre and the shank starts at
+        # the level of the knee's contact area, which lies on its end sphere: a kneeling knee
+        # touches the ground there, where the solver puts it, rather than on the thigh's end
+        # (which reached 4.9 cm below the joint centre and took the load 3.6 cm aside).
+        top = KNEE_AREA_OFFSET[2] * k if part == "shank" else -0.3 * radius * k
+        bottom = radius * k if part == "thigh" else 0.3 * radius * k
         geom(
             "capsule",
             rgba,
             size=f"{radius * k:.6g}",
             fromto=between(
-                origin + np.array([0, 0, -0.3 * radius * k]),
-                lm[f"{side}_{end}"] + np.array([0, 0, 0.3 * radius * k]),
+                origin + np.array([0, 0, top]),
+                lm[f"{side}_{end}"] + np.array([0, 0, bottom]),
             ),
         )
     elif part == "hand":

@@ -176,9 +176,9 @@ def test_reset_option_sets_the_target():
         env.reset(options={"target": "far"})
 
 
-def test_the_kneeling_knee_may_touch_with_the_thigh_but_other_parts_may_not():
-    """Under the kneeling knee the thigh's end touches the ground beside the shank: allowed,
-    as a contact on the knee's area; a shin or a thigh touching elsewhere ends the episode."""
+def test_the_kneeling_knee_touches_with_the_shank_at_its_area_and_other_parts_may_not():
+    """A kneeling knee touches the ground with the shank, within the knee's area, and the
+    thigh stays off it; a shin touching elsewhere ends the episode."""
     env = gym.make("predyn/Kneel-v0")
     env.reset(seed=0)
     u = env.unwrapped
@@ -190,14 +190,22 @@ def test_the_kneeling_knee_may_touch_with_the_thigh_but_other_parts_may_not():
         mujoco.mj_forward(m, d)
         d.qpos[2] -= d.site_xpos[knee, 2] + depth_m  # the knee's area this deep in the ground
         mujoco.mj_forward(m, d)
-        geoms = set(d.contact.geom[: d.ncon].ravel().tolist())
         name = mujoco.mjtObj.mjOBJ_GEOM
-        others = {mujoco.mj_id2name(m, name, g) for g in geoms if not u.allowed_geom[g]}
-        return others, u.forbidden_contact()
+        touching = {
+            mujoco.mj_id2name(m, name, int(g)): c.pos
+            for c in d.contact[: d.ncon]
+            for g in c.geom
+            if g != u.ground_geom
+        }
+        others = {g for g in touching if not u.allowed_geom[m.geom(g).id]}
+        return touching, others, u.forbidden_contact()
 
-    others, forbidden = kneel(0.005)
-    assert others == {"right_thigh_capsule_0"} and not forbidden
-    others, forbidden = kneel(0.1)
+    touching, others, forbidden = kneel(0.005)
+    assert "right_shank_capsule_0" in touching and "right_thigh_capsule_0" not in touching
+    offset = touching["right_shank_capsule_0"] - d.site_xpos[knee]
+    assert np.all(np.abs(offset[:2]) < 0.05)  # within the 10 cm knee area
+    assert not others and not forbidden
+    _, others, forbidden = kneel(0.1)
     assert "left_shank_capsule_0" in others and forbidden
 
 
