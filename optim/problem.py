@@ -146,6 +146,13 @@ class SolverConfig:
     Without them the motion between the nodes is balanced, and within the joints' strength,
     only as far as the spline happens to be (the 15-node kneel: off balance by a median of
     11 % of the body weight, torques up to 3.9 times a joint's limit)."""
+    swing_clearance_m: float = 0.0
+    """Least height of a lifted contact site, m: a ground site that an area of the task's
+    schedule holds at some node (a foot's corners, a knee) stays this far above the ground
+    at the nodes where none holds it, and at the interval points between two such nodes.
+    With 0 a lifted foot may skim the ground: the 15-node kneel slides the stepping foot's
+    toes back on it (up to 3 mm below at the nodes and 9.5 mm between them), where a
+    simulated foot with friction drags and carries weight."""
     max_iter: int = 3000
     tol: float = 1e-6
     """IPOPT's tolerance on the (scaled) optimality error."""
@@ -225,6 +232,8 @@ class PredictiveProblem:
         task, cfg = self.task, self.config
         if cfg.interval_points < 0:
             raise ValueError(f"interval_points is {cfg.interval_points}; use 0 or more")
+        if not (np.isfinite(cfg.swing_clearance_m) and cfg.swing_clearance_m >= 0.0):
+            raise ValueError(f"swing_clearance_m is {cfg.swing_clearance_m}; use 0 or more")
         self.target = np.asarray(self.target, dtype=float)
         self.grid = SplineGrid(
             cfg.n_control or task.n_control, task.duration_s, cfg.n_nodes or task.n_nodes
@@ -314,6 +323,7 @@ class PredictiveProblem:
         hand_hold, head_hold = self.task.hold_intervals()
         throughout = THROUGHOUT_SITES if hand_hold else ("cyclopean_eye",) if head_hold else ()
         regular = tuple(dict.fromkeys((*area_sites, *GROUND_SITES, *throughout)))
+        self._regular_sites = regular
         final_sites = [*AIM_SITES] if self.task.aim else []
         for touch in self.task.touches:
             final_sites += [touch.site_a, touch.site_b]
@@ -446,34 +456,54 @@ class PredictiveProblem:
         return np.asarray(self.active[k] & self.active[k + 1], dtype=bool)
 
     def _interval_dynamics(self, control: Any, wrench: Any) -> list[Constraint]:
-        """The base's equilibrium and the torque limits at the interval points.
+        """The base's equilibrium, the torque limits and the ground at the interval points.
 
         At each of :attr:`SolverConfig.interval_points` times an interval, the wrenches are
-        the lines between their node values (the areas of :meth:`interval_wrench_mask`).
+        the lines between their node values (the areas of :meth:`interval_wrench_mask`), and
+        the ground sites not held at both nodes keep the heights of :meth:`ground_floors`.
         """
         grid, n_points = self.grid, self.config.interval_points
         n_areas = len(self.area_names)
-        if n_points <= 0 or n_areas == 0:
+        if n_points <= 0:
             return []
         torque_lo, torque_hi = self.human.mj_model.actuator_ctrlrange.T
-        scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, n_areas)
+        scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, max(n_areas, 1))
         scale = ca.DM([self.weight] * 6)
         zero = np.zeros(N_BASE)
+        column = {name: i for i, name in enumerate(self._regular_sites)}
         rows = []
         for k in range(grid.n_nodes - 1):
             mask = ca.DM(np.repeat(self.interval_wrench_mask(k), 6).astype(float))
             node_fn = self.node_fns[self.node_attachment[k]]
+            floors = self.ground_floors(k, k + 1)
             for j in range(1, n_points + 1):
                 s = j / (n_points + 1)
                 t = np.array([(1.0 - s) * grid.times[k] + s * grid.times[k + 1]])
                 q, qd, qdd = ((ca.DM(grid.basis(t, d)) @ control).T for d in range(3))
-                w = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * mask
-                tau, *_ = node_fn(q, qd, qdd, ca.reshape(w, 6, n_areas) * scale_w)
                 at = f"node {k} + {s:.2f}"
-                rows.append(Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero))
-                if self.config.torque_limits:
+                if n_areas:
+                    w = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * mask
+                    local = ca.reshape(w, 6, n_areas) * scale_w
+                else:
+                    local = ca.SX.zeros(6, 1)
+                tau, pos, *_ = node_fn(q, qd, qdd, local)
+                if n_areas:
+                    rows.append(
+                        Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero)
+                    )
+                if n_areas and self.config.torque_limits:
                     rows.append(
                         Constraint(f"torque limits, {at}", tau[N_BASE:], torque_lo, torque_hi)
+                    )
+                if floors:
+                    heights = ca.vertcat(*[pos[2, column[name]] for name in floors])
+                    rows.append(
+                        Constraint(
+                            f"no ground penetration, {at}",
+                            heights,
+                            np.array(list(floors.values())),
+                            np.full(len(floors), np.inf),
+                        )
                     )
         return rows
 
@@ -663,23 +693,47 @@ class PredictiveProblem:
             )
         return out
 
+    def ground_floors(self, *nodes: int) -> dict[str, float]:
+        """Least height of each ground site that is not held on the ground at all ``nodes``.
+
+        ``nodes`` is one node, or the two ends of an interval. A site held at none of them
+        keeps :attr:`SolverConfig.swing_clearance_m` if the schedule holds it at some node (a
+        lifted foot's corner, a knee before it comes down), else the ground; a site held at
+        some of them (an interval in which its area lands or lifts) keeps the ground.
+        """
+        held_by = {name: set(areas) for name, areas in self.ground_site_areas().items()}
+        down = [{self.area_names[a] for a in np.flatnonzero(on)} for on in self.active]
+        held = [{n for n in GROUND_SITES if held_by[n] & areas} for areas in down]
+        ever = set().union(*held)
+        out: dict[str, float] = {}
+        for name in GROUND_SITES:
+            count = sum(name in held[k] for k in nodes)
+            if count == len(nodes):
+                continue
+            lifted = count == 0 and name in ever
+            out[name] = self.config.swing_clearance_m if lifted else 0.0
+        return out
+
     def _ground_constraints(self) -> list[Constraint]:
-        """Sites at or above the ground, but for a site that an area down holds on it.
+        """Sites at or above their floors (:meth:`ground_floors`) but where an area holds them.
 
         There its height is fixed at zero already (:meth:`ground_site_areas`), and the row
         would repeat the contact rows: with many such rows the multipliers are not unique and
         IPOPT's duals grow without bound. (Likewise the rows bounding a cosine have no upper
         bound of 1: at 1 their gradient vanishes.)
         """
-        held = {name: set(areas) for name, areas in self.ground_site_areas().items()}
-        heights = []
+        heights, floors = [], []
         for k in range(int(self._start_fixed), self.grid.n_nodes):
-            down = {self.area_names[a] for a in np.flatnonzero(self.active[k])}
-            heights += [self.poses[k][name][0][2] for name in GROUND_SITES if not down & held[name]]
+            floor = self.ground_floors(k)
+            heights += [self.poses[k][name][0][2] for name in floor]
+            floors += list(floor.values())
         g = ca.vertcat(*heights)
         return [
             Constraint(
-                "no ground penetration", g, np.zeros(g.shape[0]), np.full(g.shape[0], np.inf)
+                "no ground penetration",
+                g,
+                np.array(floors, dtype=float),
+                np.full(g.shape[0], np.inf),
             )
         ]
 

@@ -30,7 +30,7 @@ from predyn.envs.human.avatar import (
 )
 from predyn.envs.human.rifle import RIFLES, InvalidRifle, Rifle
 from predyn.rl.cli import add_subcommands as add_rl_subcommands
-from predyn.rl.cli import nonnegative_int, positive_int
+from predyn.rl.cli import nonnegative_float, nonnegative_int, positive_int
 
 
 def _add_avatar_arguments(parser: argparse.ArgumentParser) -> None:
@@ -194,6 +194,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         print_level=0 if args.quiet else 5,
         hessian_threads=args.hessian_threads,
         interval_points=args.interval_points,
+        swing_clearance_m=args.swing_clearance,
     )
     out = Path(args.out)
     try:
@@ -315,9 +316,17 @@ def build_parser() -> argparse.ArgumentParser:
         type=nonnegative_int,
         default=0,
         metavar="N",
-        help="times inside each interval between two nodes where the base's equilibrium and "
-        "the torque limits hold too, the wrenches interpolated linearly (default 0: at the "
-        "nodes only)",
+        help="times inside each interval between two nodes where the base's equilibrium, "
+        "the torque limits and the ground hold too, the wrenches interpolated linearly "
+        "(default 0: at the nodes only)",
+    )
+    p.add_argument(
+        "--swing-clearance",
+        type=nonnegative_float,
+        default=0.0,
+        metavar="M",
+        help="least height of a lifted contact site (a stepping foot's corners, a knee before "
+        "it comes down) at the nodes and interval points, m (default 0: on or above the ground)",
     )
     p.add_argument(
         "--hessian-threads",

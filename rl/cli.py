@@ -8,6 +8,7 @@ allowed), 3 when a dataset finished without any converged solve.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,17 @@ def nonnegative_int(value: str) -> int:
     return _whole_number(value, 0)
 
 
+def nonnegative_float(value: str) -> float:
+    """An argparse type: a finite number of at least 0, else a message saying so."""
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not (math.isfinite(number) and number >= 0.0):
+        raise argparse.ArgumentTypeError(f"{value} is not allowed; use a number >= 0")
+    return number
+
+
 def _setting(value: str) -> tuple[str, Any]:
     key, sep, text = value.partition("=")
     if not sep or not key:
@@ -80,6 +92,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         options["hessian_threads"] = args.hessian_threads
     if args.interval_points is not None:
         options["interval_points"] = args.interval_points
+    if args.swing_clearance is not None:
+        options["swing_clearance_m"] = args.swing_clearance
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
         result = build_dataset(
@@ -225,8 +239,14 @@ def add_subcommands(subparsers: Any) -> None:
         "--interval-points",
         type=nonnegative_int,
         metavar="N",
-        help="times between two nodes where the base's equilibrium and the torque limits hold "
-        "too (default: 0)",
+        help="times between two nodes where the base's equilibrium, the torque limits and the "
+        "ground hold too (default: 0)",
+    )
+    p.add_argument(
+        "--swing-clearance",
+        type=nonnegative_float,
+        metavar="M",
+        help="least height of a lifted contact site (a stepping foot's corners), m (default: 0)",
     )
     p.add_argument("--max-iter", type=positive_int, default=1500, help="IPOPT iteration limit")
     p.add_argument(

@@ -52,6 +52,7 @@ SOLVER_OPTIONS = (
     "n_nodes",
     "n_control",
     "interval_points",
+    "swing_clearance_m",
     "max_iter",
     "azimuth_deg",
     "mu",

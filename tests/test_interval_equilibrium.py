@@ -1,12 +1,15 @@
-"""The base's equilibrium and the torque limits between the nodes
-(``SolverConfig.interval_points``), against Pinocchio's inverse dynamics at those times, and
-the reference's wrenches there."""
+"""The base's equilibrium, the torque limits and the ground between the nodes
+(``SolverConfig.interval_points``), against Pinocchio's inverse dynamics and MuJoCo's sites at
+those times; the lifted sites' clearance (``SolverConfig.swing_clearance_m``); and the
+reference's wrenches between the nodes."""
 
 import casadi as ca
+import mujoco
 import numpy as np
 import pytest
 from helpers import pinocchio_torques, solution_at
 
+from predyn.envs.human.contact_areas import GROUND_SITES
 from predyn.envs.human.model import HumanModel
 from predyn.envs.tasks import KNEEL
 from predyn.optim.dynamics import N_BASE, euler_rate_matrix, qpos_from_coordinates
@@ -14,6 +17,7 @@ from predyn.optim.export import contact_figures, dense_motion, mujoco_velocities
 from predyn.optim.problem import PredictiveProblem, SolverConfig
 
 GRID = {"n_nodes": 8, "n_control": 8}
+CLEARANCE_M = 0.02
 
 
 @pytest.fixture(scope="module")
@@ -23,8 +27,33 @@ def human():
 
 @pytest.fixture(scope="module")
 def kneel(human):
-    config = SolverConfig(**GRID, interval_points=2)
+    config = SolverConfig(**GRID, interval_points=2, swing_clearance_m=CLEARANCE_M)
     return PredictiveProblem(human, KNEEL, np.array(KNEEL.default_target), config)
+
+
+def _rows(problem, x):
+    """Every constraint's values at ``x``, and its lower bounds, by label."""
+    g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
+    starts = np.cumsum([0] + [c.g.shape[0] for c in problem.constraints])
+    return {
+        c.label: (g.ravel()[a:b], problem.lbg[a:b])
+        for c, a, b in zip(problem.constraints, starts[:-1], starts[1:], strict=True)
+    }
+
+
+def _held(problem, k):
+    """The ground sites an area down at node ``k`` holds: a knee's own site, or a corner of
+    a foot on a flat area of the same body, within 1 mm of its plane (MuJoCo's sites)."""
+    m, areas = problem.human.mj_model, {a.name: a for a in problem.body_areas}
+    held = set()
+    for name in GROUND_SITES:
+        site = m.site(name)
+        for a in np.flatnonzero(problem.active[k]):
+            area = areas[problem.area_names[a]]
+            in_plane = abs(float(area.e3 @ (site.pos - area.center))) < 1e-3
+            if area.name == name or (m.body(area.body).id == site.bodyid[0] and in_plane):
+                held.add(name)
+    return held
 
 
 def _some_motion(problem, seed=0):
@@ -43,7 +72,14 @@ def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel
     problem = kneel
     grid = problem.grid
     plain = PredictiveProblem(human, KNEEL, np.array(KNEEL.default_target), SolverConfig(**GRID))
-    assert problem.g.shape[0] - plain.g.shape[0] == problem.nv * 2 * (grid.n_nodes - 1)
+    ground = sum(
+        len(set(GROUND_SITES) - (_held(problem, k) & _held(problem, k + 1)))
+        for k in range(grid.n_nodes - 1)
+    )
+    # Per interval point: the base's and the joints' rows, and the sites not held at both
+    # nodes; the node rows of the lifted sites are in both, with other bounds.
+    extra = problem.g.shape[0] - plain.g.shape[0]
+    assert extra == 2 * (problem.nv * (grid.n_nodes - 1) + ground)
     names = [c.label for c in problem.constraints]
     x = _some_motion(problem)
     g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
@@ -102,3 +138,64 @@ def test_the_reference_puts_no_wrench_on_an_area_down_at_one_node_only(kneel):
         np.testing.assert_array_equal(dense.active[i], down)
         assert np.all(dense.wrenches[i][~down] == 0.0)
         assert np.any(dense.wrenches[i][down] != 0.0)
+
+
+def _site_heights(problem, q):
+    m = problem.human.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos_from_coordinates(q, problem.base)
+    mujoco.mj_kinematics(m, d)
+    return {name: float(d.site_xpos[m.site(name).id, 2]) for name in GROUND_SITES}
+
+
+def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
+    """Between two nodes every ground site not held at both keeps its floor: the swing
+    clearance if held at neither but somewhere in the schedule, else the ground."""
+    problem, grid = kneel, kneel.grid
+    rows = _rows(problem, _some_motion(problem, seed=2))
+    control, _ = problem.unpack(_some_motion(problem, seed=2))
+    held = [_held(problem, k) for k in range(grid.n_nodes)]
+    ever = set().union(*held)
+    lifted = 0
+    for k in range(grid.n_nodes - 1):
+        sites = [n for n in GROUND_SITES if not (n in held[k] and n in held[k + 1])]
+        floors = [
+            CLEARANCE_M if n not in held[k] and n not in held[k + 1] and n in ever else 0.0
+            for n in sites
+        ]
+        lifted += sum(f > 0 for f in floors)
+        for s in (1 / 3, 2 / 3):
+            values, lower = rows[f"no ground penetration, node {k} + {s:.2f}"]
+            t = np.array([(1 - s) * grid.times[k] + s * grid.times[k + 1]])
+            heights = _site_heights(problem, grid.basis(t)[0] @ control)
+            expected = np.array([heights[n] for n in sites])
+            np.testing.assert_allclose(values, expected, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(lower, floors)
+    assert lifted > 0  # the stepping foot and the knee are lifted somewhere
+
+
+def test_a_lifted_site_keeps_the_clearance_at_the_nodes(human, kneel):
+    """At a node the rows are the sites held by no area down, as without the clearance; the
+    lifted ones (held at some other node) have the clearance as their floor."""
+    problem, grid = kneel, kneel.grid
+    plain = PredictiveProblem(
+        human, KNEEL, np.array(KNEEL.default_target), SolverConfig(**GRID, interval_points=2)
+    )
+    x = _some_motion(problem, seed=3)
+    values, lower = _rows(problem, x)["no ground penetration"]
+    plain_values, plain_lower = _rows(plain, x)["no ground penetration"]
+    np.testing.assert_array_equal(values, plain_values)
+    np.testing.assert_array_equal(plain_lower, 0.0)
+    held = [_held(problem, k) for k in range(grid.n_nodes)]
+    ever = set().union(*held)
+    control, _ = problem.unpack(x)
+    expected_values, floors = [], []
+    for k in range(int(problem._start_fixed), grid.n_nodes):
+        heights = _site_heights(problem, grid.basis(grid.times[k : k + 1])[0] @ control)
+        for name in GROUND_SITES:
+            if name not in held[k]:
+                expected_values.append(heights[name])
+                floors.append(CLEARANCE_M if name in ever else 0.0)
+    np.testing.assert_allclose(values, expected_values, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(lower, floors)
+    assert 0 < sum(f > 0 for f in floors) < len(floors)
