@@ -22,7 +22,8 @@ class KneelEnv(PredynEnv):
     __doc__ = (
         f"{__doc__}{MANUAL}"
         + """
-    **Version history.** v0: first version.
+    **Version history.** v0: first version. The kneeling knee's collision shape (the shank's,
+    at the knee's area) changed within v0, before any kneel policy was published.
     """
     )
 

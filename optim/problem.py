@@ -138,8 +138,9 @@ class SolverConfig:
     n_control: int | None = None
     """Control points per coordinate; ``None`` takes the task's."""
     interval_points: int = 0
-    """Times inside each interval between two nodes at which the base's equilibrium and the
-    torque limits hold as well, evenly spaced (0: at the nodes only). There the coordinates
+    """Times inside each interval between two nodes at which the base's equilibrium, the
+    torque limits and the ground sites' floors hold as well, evenly spaced (0: at the nodes
+    only). There the coordinates
     are the spline's and each area's wrench is the line between its two node wrenches, the
     areas down at only one of the two nodes carrying none
     (:meth:`PredictiveProblem.interval_wrench_mask`), as the exported reference has them.
@@ -149,7 +150,9 @@ class SolverConfig:
     swing_clearance_m: float = 0.0
     """Least height of a lifted contact site, m: a ground site that an area of the task's
     schedule holds at some node (a foot's corners, a knee) stays this far above the ground
-    at the nodes where none holds it, and at the interval points between two such nodes.
+    at the nodes where none holds it, and at the interval points between two such nodes;
+    where it lifts or lands, a share of it rising with the time from the node that holds it
+    (:meth:`PredictiveProblem.ground_floors`).
     With 0 a lifted foot may skim the ground: the 15-node kneel slides the stepping foot's
     toes back on it (up to 3 mm below at the nodes and 9.5 mm between them), where a
     simulated foot with friction drags and carries weight."""
@@ -475,12 +478,12 @@ class PredictiveProblem:
         for k in range(grid.n_nodes - 1):
             mask = ca.DM(np.repeat(self.interval_wrench_mask(k), 6).astype(float))
             node_fn = self.node_fns[self.node_attachment[k]]
-            floors = self.ground_floors(k, k + 1)
             for j in range(1, n_points + 1):
                 s = j / (n_points + 1)
                 t = np.array([(1.0 - s) * grid.times[k] + s * grid.times[k + 1]])
                 q, qd, qdd = ((ca.DM(grid.basis(t, d)) @ control).T for d in range(3))
                 at = f"node {k} + {s:.2f}"
+                floors = self.ground_floors(k, s)
                 if n_areas:
                     w = ((1.0 - s) * wrench[:, k] + s * wrench[:, k + 1]) * mask
                     local = ca.reshape(w, 6, n_areas) * scale_w
@@ -693,25 +696,34 @@ class PredictiveProblem:
             )
         return out
 
-    def ground_floors(self, *nodes: int) -> dict[str, float]:
-        """Least height of each ground site that is not held on the ground at all ``nodes``.
+    def ground_floors(self, k: int, s: float = 0.0) -> dict[str, float]:
+        """Least heights of the ground sites not held, at node ``k`` or ``s`` into its interval.
 
-        ``nodes`` is one node, or the two ends of an interval. A site held at none of them
-        keeps :attr:`SolverConfig.swing_clearance_m` if the schedule holds it at some node (a
-        lifted foot's corner, a knee before it comes down), else the ground; a site held at
-        some of them (an interval in which its area lands or lifts) keeps the ground.
+        ``s = 0`` is the node itself, ``0 < s < 1`` the share ``s`` of the way to ``k + 1``.
+        A site that the schedule holds at some node (a stepping foot's corner, a knee before
+        it comes down) keeps :attr:`SolverConfig.swing_clearance_m` where it is held at
+        neither end; in an interval where it lifts or lands, a floor rising linearly from the
+        ground at the node that holds it to the clearance at the other, so that a foot leaves
+        the ground at once rather than dragging on it unloaded. Other sites keep the ground.
         """
         held_by = {name: set(areas) for name, areas in self.ground_site_areas().items()}
         down = [{self.area_names[a] for a in np.flatnonzero(on)} for on in self.active]
         held = [{n for n in GROUND_SITES if held_by[n] & areas} for areas in down]
         ever = set().union(*held)
+        clearance = self.config.swing_clearance_m
         out: dict[str, float] = {}
         for name in GROUND_SITES:
-            count = sum(name in held[k] for k in nodes)
-            if count == len(nodes):
+            at_start, at_end = name in held[k], s > 0.0 and name in held[k + 1]
+            if at_start and (s == 0.0 or at_end):
                 continue
-            lifted = count == 0 and name in ever
-            out[name] = self.config.swing_clearance_m if lifted else 0.0
+            if name not in ever:
+                out[name] = 0.0
+            elif at_start:  # lifting
+                out[name] = clearance * s
+            elif at_end:  # landing
+                out[name] = clearance * (1.0 - s)
+            else:
+                out[name] = clearance
         return out
 
     def _ground_constraints(self) -> list[Constraint]:

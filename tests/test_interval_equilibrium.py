@@ -149,29 +149,38 @@ def _site_heights(problem, q):
 
 
 def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
-    """Between two nodes every ground site not held at both keeps its floor: the swing
-    clearance if held at neither but somewhere in the schedule, else the ground."""
+    """Between two nodes every ground site not held at both keeps its floor: for a site the
+    schedule holds somewhere, the swing clearance times the time since it lifted or until
+    it lands (as shares of the interval; 1 if held at neither node), else the ground."""
     problem, grid = kneel, kneel.grid
     rows = _rows(problem, _some_motion(problem, seed=2))
     control, _ = problem.unpack(_some_motion(problem, seed=2))
     held = [_held(problem, k) for k in range(grid.n_nodes)]
     ever = set().union(*held)
-    lifted = 0
+    kinds = set()
     for k in range(grid.n_nodes - 1):
         sites = [n for n in GROUND_SITES if not (n in held[k] and n in held[k + 1])]
-        floors = [
-            CLEARANCE_M if n not in held[k] and n not in held[k + 1] and n in ever else 0.0
-            for n in sites
-        ]
-        lifted += sum(f > 0 for f in floors)
         for s in (1 / 3, 2 / 3):
+            floors = []
+            for n in sites:
+                if n not in ever:
+                    kind, share = "never down", 0.0
+                elif n in held[k]:
+                    kind, share = "lifting", s
+                elif n in held[k + 1]:
+                    kind, share = "landing", 1.0 - s
+                else:
+                    kind, share = "off at both nodes", 1.0
+                floors.append(CLEARANCE_M * share)
+                kinds.add(kind)
             values, lower = rows[f"no ground penetration, node {k} + {s:.2f}"]
             t = np.array([(1 - s) * grid.times[k] + s * grid.times[k + 1]])
             heights = _site_heights(problem, grid.basis(t)[0] @ control)
             expected = np.array([heights[n] for n in sites])
             np.testing.assert_allclose(values, expected, rtol=0, atol=1e-12)
-            np.testing.assert_array_equal(lower, floors)
-    assert lifted > 0  # the stepping foot and the knee are lifted somewhere
+            np.testing.assert_allclose(lower, floors, rtol=0, atol=1e-15)
+    # Lifting, landing, off at both nodes, and never down all occur in the kneel schedule.
+    assert kinds == {"lifting", "landing", "off at both nodes", "never down"}
 
 
 def test_a_lifted_site_keeps_the_clearance_at_the_nodes(human, kneel):
