@@ -49,15 +49,25 @@ def nonnegative_int(value: str) -> int:
     return _whole_number(value, 0)
 
 
-def nonnegative_float(value: str) -> float:
-    """An argparse type: a finite number of at least 0, else a message saying so."""
+def _finite_number(value: str, positive: bool) -> float:
     try:
         number = float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not (math.isfinite(number) and number >= 0.0):
-        raise argparse.ArgumentTypeError(f"{value} is not allowed; use a number >= 0")
+    if not (math.isfinite(number) and (number > 0.0 if positive else number >= 0.0)):
+        bound = "> 0" if positive else ">= 0"
+        raise argparse.ArgumentTypeError(f"{value} is not allowed; use a number {bound}")
     return number
+
+
+def nonnegative_float(value: str) -> float:
+    """An argparse type: a finite number of at least 0, else a message saying so."""
+    return _finite_number(value, positive=False)
+
+
+def positive_float(value: str) -> float:
+    """An argparse type: a finite number above 0, else a message saying so."""
+    return _finite_number(value, positive=True)
 
 
 def _setting(value: str) -> tuple[str, Any]:
@@ -94,6 +104,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         options["interval_points"] = args.interval_points
     if args.swing_clearance is not None:
         options["swing_clearance_m"] = args.swing_clearance
+    if args.mu is not None:
+        options["mu"] = args.mu
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
         result = build_dataset(
@@ -247,6 +259,13 @@ def add_subcommands(subparsers: Any) -> None:
         type=nonnegative_float,
         metavar="M",
         help="least height of a lifted contact site (a stepping foot's corners), m (default: 0)",
+    )
+    p.add_argument(
+        "--mu",
+        type=positive_float,
+        metavar="MU",
+        help="the solver's ground friction coefficient (default: 0.8, the simulator's; a "
+        "smaller one leaves the references a margin against slipping)",
     )
     p.add_argument("--max-iter", type=positive_int, default=1500, help="IPOPT iteration limit")
     p.add_argument(
