@@ -156,6 +156,11 @@ class SolverConfig:
     With 0 a lifted foot may skim the ground: the 15-node kneel slides the stepping foot's
     toes back on it (up to 3 mm below at the nodes and 9.5 mm between them), where a
     simulated foot with friction drags and carries weight."""
+    cop_margin: float = 0.0
+    """Share of every contact area's length and width kept clear of its centre of pressure:
+    the NCM rows hold on the area shrunk about its centre by this share (0.25: the centre of
+    pressure within the middle 75 %). At 0 an optimal motion puts the centres of pressure on
+    the areas' edges (the kneel: every area, at some time), where a simulated foot rolls."""
     max_iter: int = 3000
     tol: float = 1e-6
     """IPOPT's tolerance on the (scaled) optimality error."""
@@ -237,6 +242,8 @@ class PredictiveProblem:
             raise ValueError(f"interval_points is {cfg.interval_points}; use 0 or more")
         if not (np.isfinite(cfg.swing_clearance_m) and cfg.swing_clearance_m >= 0.0):
             raise ValueError(f"swing_clearance_m is {cfg.swing_clearance_m}; use 0 or more")
+        if not 0.0 <= cfg.cop_margin < 1.0:
+            raise ValueError(f"cop_margin is {cfg.cop_margin}; use 0 or more and less than 1")
         self.target = np.asarray(self.target, dtype=float)
         self.grid = SplineGrid(
             cfg.n_control or task.n_control, task.duration_s, cfg.n_nodes or task.n_nodes
@@ -304,9 +311,14 @@ class PredictiveProblem:
         model = self.human.mj_model
         joint_lo, joint_hi = model.jnt_range[1:, 0], model.jnt_range[1:, 1]
         torque_lo, torque_hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+        inner = 1.0 - cfg.cop_margin
         shapes = [
             ContactArea.rectangle(
-                center=(0, 0, 0), size=a.size, normal=(0, 0, 1), axis=(1, 0, 0), mu=cfg.mu
+                center=(0, 0, 0),
+                size=(inner * a.size[0], inner * a.size[1]),
+                normal=(0, 0, 1),
+                axis=(1, 0, 0),
+                mu=cfg.mu,
             )
             for a in self.body_areas
         ]

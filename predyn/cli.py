@@ -30,7 +30,7 @@ from predyn.envs.human.avatar import (
 )
 from predyn.envs.human.rifle import RIFLES, InvalidRifle, Rifle
 from predyn.rl.cli import add_subcommands as add_rl_subcommands
-from predyn.rl.cli import nonnegative_float, nonnegative_int, positive_int
+from predyn.rl.cli import nonnegative_float, nonnegative_int, positive_int, share
 
 
 def _add_avatar_arguments(parser: argparse.ArgumentParser) -> None:
@@ -195,6 +195,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         hessian_threads=args.hessian_threads,
         interval_points=args.interval_points,
         swing_clearance_m=args.swing_clearance,
+        cop_margin=args.cop_margin,
     )
     out = Path(args.out)
     try:
@@ -327,6 +328,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="least height of a lifted contact site (a stepping foot's corners, a knee before "
         "it comes down) at the nodes and interval points, m (default 0: on or above the ground)",
+    )
+    p.add_argument(
+        "--cop-margin",
+        type=share,
+        default=0.0,
+        metavar="S",
+        help="share of every contact area's length and width kept clear of its centre of "
+        "pressure (default 0: up to the edges)",
     )
     p.add_argument(
         "--hessian-threads",

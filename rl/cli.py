@@ -65,6 +65,14 @@ def nonnegative_float(value: str) -> float:
     return _finite_number(value, positive=False)
 
 
+def share(value: str) -> float:
+    """An argparse type: a number from 0 up to (not including) 1, else a message saying so."""
+    number = _finite_number(value, positive=False)
+    if number >= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed; use a number from 0 below 1")
+    return number
+
+
 def positive_float(value: str) -> float:
     """An argparse type: a finite number above 0, else a message saying so."""
     return _finite_number(value, positive=True)
@@ -106,6 +114,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         options["swing_clearance_m"] = args.swing_clearance
     if args.mu is not None:
         options["mu"] = args.mu
+    if args.cop_margin is not None:
+        options["cop_margin"] = args.cop_margin
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
         result = build_dataset(
@@ -266,6 +276,13 @@ def add_subcommands(subparsers: Any) -> None:
         metavar="MU",
         help="the solver's ground friction coefficient (default: 0.8, the simulator's; a "
         "smaller one leaves the references a margin against slipping)",
+    )
+    p.add_argument(
+        "--cop-margin",
+        type=share,
+        metavar="S",
+        help="share of every contact area's length and width kept clear of its centre of "
+        "pressure (default: 0)",
     )
     p.add_argument("--max-iter", type=positive_int, default=1500, help="IPOPT iteration limit")
     p.add_argument(

@@ -53,6 +53,7 @@ SOLVER_OPTIONS = (
     "n_control",
     "interval_points",
     "swing_clearance_m",
+    "cop_margin",
     "max_iter",
     "azimuth_deg",
     "mu",

@@ -33,6 +33,7 @@ def test_help(command):
         (["dataset", "kneel", "--out", "x", "--swing-clearance", "nan"], "use a number >= 0"),
         (["dataset", "kneel", "--out", "x", "--swing-clearance", "two"], "'two' is not a number"),
         (["dataset", "kneel", "--out", "x", "--mu", "0"], "use a number > 0"),
+        (["solve", "kneel", "--cop-margin", "1"], "use a number from 0 below 1"),
         (["dataset", "aim", "--out", "x", "--grid", "1", "1", "1", "--samples", "3"],
          "not allowed with argument"),
         (["train", "aim", "--set", "learning_rate"], "is not KEY=VALUE"),
