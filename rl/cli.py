@@ -101,21 +101,17 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     low = args.low or [c - h for c, h in zip(centre, BOX_HALF_SIZE_M, strict=True)]
     high = args.high or [c + h for c, h in zip(centre, BOX_HALF_SIZE_M, strict=True)]
     grid = args.grid if args.grid is not None or args.samples is not None else [3, 3, 1]
+    flags = {
+        "n_nodes": args.nodes,
+        "n_control": args.control,
+        "hessian_threads": args.hessian_threads,
+        "interval_points": args.interval_points,
+        "swing_clearance_m": args.swing_clearance,
+        "mu": args.mu,
+        "cop_margin": args.cop_margin,
+    }
     options: dict[str, Any] = {"max_iter": args.max_iter}
-    if args.nodes is not None:
-        options["n_nodes"] = args.nodes
-    if args.control is not None:
-        options["n_control"] = args.control
-    if args.hessian_threads is not None:
-        options["hessian_threads"] = args.hessian_threads
-    if args.interval_points is not None:
-        options["interval_points"] = args.interval_points
-    if args.swing_clearance is not None:
-        options["swing_clearance_m"] = args.swing_clearance
-    if args.mu is not None:
-        options["mu"] = args.mu
-    if args.cop_margin is not None:
-        options["cop_margin"] = args.cop_margin
+    options.update({name: value for name, value in flags.items() if value is not None})
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
         result = build_dataset(
