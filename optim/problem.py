@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any, Literal
 
 import casadi as ca
@@ -502,11 +503,8 @@ class PredictiveProblem:
                 else:
                     local = ca.SX.zeros(6, 1)
                 tau, pos, *_ = node_fn(q, qd, qdd, local)
-                if n_areas:
-                    rows.append(
-                        Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero)
-                    )
-                if n_areas and self.config.torque_limits:
+                rows.append(Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero))
+                if self.config.torque_limits:
                     rows.append(
                         Constraint(f"torque limits, {at}", tau[N_BASE:], torque_lo, torque_hi)
                     )
@@ -708,6 +706,13 @@ class PredictiveProblem:
             )
         return out
 
+    @cached_property
+    def held_sites(self) -> list[frozenset[str]]:
+        """The ground sites an area down holds on the ground, at each node."""
+        held_by = {name: set(areas) for name, areas in self.ground_site_areas().items()}
+        down = [{self.area_names[a] for a in np.flatnonzero(on)} for on in self.active]
+        return [frozenset(n for n in GROUND_SITES if held_by[n] & areas) for areas in down]
+
     def ground_floors(self, k: int, s: float = 0.0) -> dict[str, float]:
         """Least heights of the ground sites not held, at node ``k`` or ``s`` into its interval.
 
@@ -718,9 +723,7 @@ class PredictiveProblem:
         ground at the node that holds it to the clearance at the other, so that a foot leaves
         the ground at once rather than dragging on it unloaded. Other sites keep the ground.
         """
-        held_by = {name: set(areas) for name, areas in self.ground_site_areas().items()}
-        down = [{self.area_names[a] for a in np.flatnonzero(on)} for on in self.active]
-        held = [{n for n in GROUND_SITES if held_by[n] & areas} for areas in down]
+        held = self.held_sites
         ever = set().union(*held)
         clearance = self.config.swing_clearance_m
         out: dict[str, float] = {}
