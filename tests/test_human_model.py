@@ -365,19 +365,22 @@ def test_a_knee_touches_where_its_area_is(name):
     model = HumanModel(load_avatar(name)).mj_model
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
+
+    def ends(geom):
+        """The centres of a capsule's two end spheres, world."""
+        axis = data.geom(geom.id).xmat.reshape(3, 3)[:, 2]
+        return data.geom(geom.id).xpos + np.outer([-1.0, 1.0], geom.size[1] * axis)
+
     for side in ("right", "left"):
         site = data.site(f"{side}_knee_area")
         shank = model.geom(f"{side}_shank_capsule_0")
         thigh = model.geom(f"{side}_thigh_capsule_0")
-        radius, half = shank.size[0], shank.size[1]
-        axis = data.geom(shank.id).xmat.reshape(3, 3)[:, 2]
-        ends = data.geom(shank.id).xpos + np.outer([-1.0, 1.0], half * axis)
-        top = ends[np.argmax(ends[:, 2])]
+        radius = shank.size[0]
+        shank_ends = ends(shank)
+        top = shank_ends[np.argmax(shank_ends[:, 2])]
         # (to the MJCF's 6 significant digits)
         np.testing.assert_allclose(np.linalg.norm(site.xpos - top), radius, rtol=1e-5)
         normal = site.xmat.reshape(3, 3)[:, 2]  # into the body
         np.testing.assert_allclose(top - site.xpos, radius * normal, atol=1e-6)
-        t_axis = data.geom(thigh.id).xmat.reshape(3, 3)[:, 2]
-        t_ends = data.geom(thigh.id).xpos + np.outer([-1.0, 1.0], thigh.size[1] * t_axis)
         knee_joint = data.xanchor[model.joint(f"{side}_knee_flexion").id]
-        assert t_ends[:, 2].min() - thigh.size[0] >= knee_joint[2] - 1e-6
+        assert ends(thigh)[:, 2].min() - thigh.size[0] >= knee_joint[2] - 1e-6

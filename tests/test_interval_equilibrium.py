@@ -32,11 +32,11 @@ def kneel(human):
 
 
 def _rows(problem, x):
-    """Every constraint's values at ``x``, and its lower bounds, by label."""
+    """Every constraint's values at ``x``, and its lower and upper bounds, by label."""
     g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
     starts = np.cumsum([0] + [c.g.shape[0] for c in problem.constraints])
     return {
-        c.label: (g.ravel()[a:b], problem.lbg[a:b])
+        c.label: (g.ravel()[a:b], problem.lbg[a:b], problem.ubg[a:b])
         for c, a, b in zip(problem.constraints, starts[:-1], starts[1:], strict=True)
     }
 
@@ -80,11 +80,8 @@ def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel
     # nodes; the node rows of the lifted sites are in both, with other bounds.
     extra = problem.g.shape[0] - plain.g.shape[0]
     assert extra == 2 * (problem.nv * (grid.n_nodes - 1) + ground)
-    names = [c.label for c in problem.constraints]
     x = _some_motion(problem)
-    g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
-    g = g.ravel()
-    starts = np.cumsum([0] + [c.g.shape[0] for c in problem.constraints])
+    by_label = _rows(problem, x)
     control, wrench = problem.unpack(x)
     lo, hi = human.mj_model.actuator_ctrlrange.T
     landing, checked = 0, 0
@@ -92,12 +89,10 @@ def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel
         down = problem.active[k] & problem.active[k + 1]
         landing += int((problem.active[k] != problem.active[k + 1]).any())
         for s in (1 / 3, 2 / 3):
-            i = names.index(f"base equilibrium, node {k} + {s:.2f}")
-            rows = g[starts[i] : starts[i + 1]]
-            j = names.index(f"torque limits, node {k} + {s:.2f}")
-            torques = g[starts[j] : starts[j + 1]]
-            np.testing.assert_array_equal(problem.lbg[starts[j] : starts[j + 1]], lo)
-            np.testing.assert_array_equal(problem.ubg[starts[j] : starts[j + 1]], hi)
+            rows, *_ = by_label[f"base equilibrium, node {k} + {s:.2f}"]
+            torques, torques_lo, torques_hi = by_label[f"torque limits, node {k} + {s:.2f}"]
+            np.testing.assert_array_equal(torques_lo, lo)
+            np.testing.assert_array_equal(torques_hi, hi)
             t = np.array([(1 - s) * grid.times[k] + s * grid.times[k + 1]])
             q, qd, qdd = (grid.basis(t, d)[0] @ control for d in range(3))
             qpos = qpos_from_coordinates(q, problem.base)
@@ -173,7 +168,7 @@ def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
                     kind, share = "off at both nodes", 1.0
                 floors.append(CLEARANCE_M * share)
                 kinds.add(kind)
-            values, lower = rows[f"no ground penetration, node {k} + {s:.2f}"]
+            values, lower, _ = rows[f"no ground penetration, node {k} + {s:.2f}"]
             t = np.array([(1 - s) * grid.times[k] + s * grid.times[k + 1]])
             heights = _site_heights(problem, grid.basis(t)[0] @ control)
             expected = np.array([heights[n] for n in sites])
@@ -191,8 +186,8 @@ def test_a_lifted_site_keeps_the_clearance_at_the_nodes(human, kneel):
         human, KNEEL, np.array(KNEEL.default_target), SolverConfig(**GRID, interval_points=2)
     )
     x = _some_motion(problem, seed=3)
-    values, lower = _rows(problem, x)["no ground penetration"]
-    plain_values, plain_lower = _rows(plain, x)["no ground penetration"]
+    values, lower, _ = _rows(problem, x)["no ground penetration"]
+    plain_values, plain_lower, _ = _rows(plain, x)["no ground penetration"]
     np.testing.assert_array_equal(values, plain_values)
     np.testing.assert_array_equal(plain_lower, 0.0)
     held = [_held(problem, k) for k in range(grid.n_nodes)]
