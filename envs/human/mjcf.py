@@ -136,8 +136,7 @@ def _shapes(el: ET.Element, body: BodySpec, plan: BodyPlan, k: float) -> None:
         rgba = SKIN if part == "forearm" else CLOTH
         # At the knee the thigh ends one radius above the joint centre and the shank starts at
         # the level of the knee's contact area, which lies on its end sphere: a kneeling knee
-        # touches the ground there, where the solver puts it, rather than on the thigh's end
-        # (which reached 4.9 cm below the joint centre and took the load 3.6 cm aside).
+        # touches the ground there, where the solver puts it, and not with the thigh.
         top = KNEE_AREA_OFFSET[2] * k if part == "shank" else -0.3 * radius * k
         bottom = radius * k if part == "thigh" else 0.3 * radius * k
         geom(
