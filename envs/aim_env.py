@@ -119,18 +119,20 @@ MANUAL = """
     task area belongs to touches the ground off the areas (the thigh's end beside a kneeling
     knee is on the knee's area), when tracking is lost (a tracked point or the
     root more than 0.5 m from the reference) or when the physics diverges; truncation by
-    ``TimeLimit`` after the task's duration plus 0.5 s (at the default 100 Hz; pass
-    ``max_episode_steps`` to ``gym.make`` with another ``control_frequency_hz``).
+    ``TimeLimit`` after the task's duration plus ``hold_s`` (0.5 s), in which the schedule
+    stays in its last phase and a reference at its last frame (at the default 100 Hz and
+    hold; pass ``max_episode_steps`` to ``gym.make`` with another ``control_frequency_hz`` or
+    ``hold_s``).
 
     **Arguments** (``gym.make`` keywords; a bad one raises ``InvalidEnvOption`` naming it):
     ``avatar`` (santos, santos_a, santos_c, sophia, a YAML path, an ``Avatar`` or a mapping),
     ``armor`` (pieces of configs/armor.yaml), ``stock_length_m``, ``rifle_model``, ``target``
     (a point or ``{"low": ..., "high": ...}``), ``reference`` (.npz), ``reference_init``
-    (first or random), ``reward_scales``,
-    ``control_frequency_hz`` (100), ``actuation`` (pd), ``reset_noise_rad``, ``record_path``
-    (rerun ``.rrd`` per episode: bodies, sight line, contact areas, contact forces drawn at
-    their NCM points; the margins go next to it in ``.margins.npz``), ``sight_observation``
-    (False), ``render_mode`` (``rgb_array`` or ``human``).
+    (first or random), ``reward_scales``, ``control_frequency_hz`` (100), ``actuation``
+    (pd), ``reset_noise_rad``, ``hold_s`` (0.5), ``record_path`` (rerun ``.rrd`` per
+    episode: bodies, sight line, contact areas, contact forces drawn at their NCM points; the
+    margins go next to it in ``.margins.npz``), ``sight_observation`` (False),
+    ``render_mode`` (``rgb_array`` or ``human``).
 """
 
 

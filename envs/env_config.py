@@ -184,6 +184,7 @@ OPTIONS: dict[str, str] = {
     "control_frequency_hz": "a divisor of 500 Hz between 10 and 500 (e.g. 50, 100, 125, 250)",
     "actuation": f"one of {ACTUATIONS}",
     "reset_noise_rad": "noise on the initial joint angles, rad (>= 0)",
+    "hold_s": "time the episode goes on after the task's duration, holding its end, s (0..10)",
     "record_path": "folder for rerun recordings of episodes",
     "sight_observation": "True to observe the target's direction in the rifle's sight frame",
 }
@@ -344,6 +345,9 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
     noise = options.get("reset_noise_rad", EnvConfig.reset_noise_rad)
     if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0 <= noise < 1:
         raise InvalidEnvOption(f"reset_noise_rad: {noise!r} is not allowed; use 0 <= noise < 1 rad")
+    hold = options.get("hold_s", HOLD_S)
+    if isinstance(hold, bool) or not isinstance(hold, int | float) or not 0 <= hold <= 10:
+        raise InvalidEnvOption(f"hold_s: {hold!r} is not allowed; use 0 <= hold_s <= 10 s")
     record = options.get("record_path")
     if record is not None and not isinstance(record, str | Path):
         raise InvalidEnvOption(f"record_path: {record!r} is not a folder path")
@@ -360,6 +364,7 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
         control_frequency_hz=frequency,
         actuation=actuation,
         reset_noise_rad=float(noise),
+        hold_s=float(hold),
         record_path=None if record is None else str(record),
         sight_observation=sight,
         reward=_reward(options.get("reward_scales")),

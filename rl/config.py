@@ -19,7 +19,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-from predyn.envs.env_config import DEFAULT_CONTROL_FREQUENCY_HZ, REWARD_TERMS
+from predyn.envs.env_config import DEFAULT_CONTROL_FREQUENCY_HZ, HOLD_S, REWARD_TERMS
 from predyn.envs.tasks import TASKS
 
 TRAIN_CONFIG_FOLDER = "train"
@@ -143,6 +143,9 @@ class TrainConfig:
     """Policy decisions per second (a divisor of 500 Hz)."""
     reset_noise_rad: float = 0.01
     """Uniform noise on the initial joint angles, rad."""
+    hold_s: float = HOLD_S
+    """Time an episode goes on after the task's duration, holding the reference's end, s (the
+    environments' ``hold_s``; evaluation runs the policy's episodes as long)."""
     reward_scales: Mapping[str, float] | None = None
     """Reward weights that replace the environment's defaults, by term name."""
     sight_observation: bool = False

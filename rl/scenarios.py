@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 import predyn.envs  # noqa: F401  (registers the environments)
 from predyn.envs import ENVIRONMENTS
 from predyn.envs.base_env import PredynEnv
-from predyn.envs.env_config import DEFAULT_CONTROL_FREQUENCY_HZ, episode_steps
+from predyn.envs.env_config import DEFAULT_CONTROL_FREQUENCY_HZ, HOLD_S, episode_steps
 from predyn.envs.reference import Reference, load_reference
 from predyn.envs.tasks import get_task
 
@@ -208,9 +208,10 @@ def make_scenario_env(
     :class:`HideReference`.
     """
     frequency = common.get("control_frequency_hz", DEFAULT_CONTROL_FREQUENCY_HZ)
+    steps = episode_steps(get_task(task), frequency, common.get("hold_s", HOLD_S))
     env = gym.make(
         ENV_IDS[task],
-        max_episode_steps=episode_steps(get_task(task), frequency) + 1,  # TaskClock ends first
+        max_episode_steps=steps + 1,  # TaskClock ends first
         **env_options(scenario, reference_init, **common),
     )
     u = cast(PredynEnv, env.unwrapped)

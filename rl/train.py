@@ -137,6 +137,7 @@ def env_common(config: TrainConfig) -> dict[str, Any]:
     common: dict[str, Any] = {
         "control_frequency_hz": config.control_frequency_hz,
         "reset_noise_rad": config.reset_noise_rad,
+        "hold_s": config.hold_s,
     }
     if config.reward_scales is not None:
         common["reward_scales"] = dict(config.reward_scales)

@@ -138,6 +138,8 @@ def test_options_reach_the_model():
         ({"control_frequency_hz": 33}, "control_frequency_hz"),
         ({"actuation": "muscles"}, "actuation"),
         ({"reference": "/no/such/file.npz"}, "reference"),
+        ({"hold_s": -0.5}, "hold_s"),
+        ({"hold_s": True}, "hold_s"),
         ({"render_mode": "ascii"}, "render_mode"),
     ],
 )

@@ -46,10 +46,12 @@ def test_hidden_reference_gives_the_layout_of_an_env_without_one(training_refere
     assert shown.env.observation_space.shape[0] > plain.observation_space.shape[0]
 
 
-def test_task_clock_ends_episodes_started_late(training_reference):
+@pytest.mark.parametrize("hold_s", [None, 1.2])
+def test_task_clock_ends_episodes_started_late(training_reference, hold_s):
+    hold = {} if hold_s is None else {"hold_s": hold_s}
     slot = make_scenario_env(
         "aim", scenario_from_reference(training_reference), False, "random",
-        control_frequency_hz=25,
+        control_frequency_hz=25, **hold,
     )
     slot.env.reset(seed=1)
     start = slot.unwrapped.step_count
@@ -61,7 +63,8 @@ def test_task_clock_ends_episodes_started_late(training_reference):
         if terminated or truncated:
             break
     assert truncated and not terminated
-    assert start + steps == round(1.5 * 25)  # the task's second and the 0.5 s hold at 25 Hz
+    # The task's second and the hold (0.5 s by default) at 25 Hz.
+    assert start + steps == round((1.0 + (hold_s or 0.5)) * 25)
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ from predyn.rl.config import (
     load_train_config,
     nest,
 )
-from predyn.rl.train import latest_checkpoint, load_policy, train
+from predyn.rl.train import env_common, latest_checkpoint, load_policy, train
 
 
 def test_named_configs_load_and_override_defaults():
@@ -33,6 +33,8 @@ def test_named_configs_load_and_override_defaults():
     assert aim.ppo.n_epochs == PPOConfig().n_epochs  # not in the YAML: the default
     assert aim.control_frequency_hz == 50.0 and TrainConfig().control_frequency_hz == 100.0
     assert load_train_config("kneel").include_unconverged
+    assert env_common(load_train_config("kneel"))["hold_s"] == 0.5
+    assert env_common(load_train_config("kneel", {"hold_s": 1.5}))["hold_s"] == 1.5
     prone = load_train_config("prone")
     assert prone.references == () and len(prone.avatars) == 4
     assert nest({"ppo.n_steps": 8, "bc": {"episodes": 2}}) == {
