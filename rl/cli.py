@@ -344,7 +344,9 @@ def add_subcommands(subparsers: Any) -> None:
         "eval.json, metrics.png, joints.png and side_by_side.rrd (rerun).",
     )
     p.add_argument("task", choices=TRAINABLE_TASKS, help="task")
-    p.add_argument("--policy", required=True, help="policy .zip (with its .json) or run folder")
+    p.add_argument(
+        "--policy", required=True, help="policy .zip (with its .json), run folder or checkpoint"
+    )
     p.add_argument(
         "--references",
         nargs="+",

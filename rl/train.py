@@ -553,14 +553,11 @@ def train(
         out, policy_path, model.num_timesteps, steps_now, seconds, log.rows, bc_figures, checkpoint
     )
     meta = {
-        "task": config.task,
-        "observe_reference": config.observe_reference,
-        "env_options": env_common(config),
+        **policy_meta(config),
         "timesteps": model.num_timesteps,
         "steps_per_second": result.steps_per_second if steps_now else None,
         "behaviour_cloning": bc_figures,
         "scenarios": [s.label for s in scenarios],
-        "config": to_dict(config),
     }
     (out / POLICY_META).write_text(json.dumps(meta, indent=2))
     vec.close()
@@ -571,11 +568,24 @@ def train(
     return result
 
 
+def policy_meta(config: TrainConfig) -> dict[str, Any]:
+    """What running a policy of ``config`` takes: its task, observations and environment."""
+    return {
+        "task": config.task,
+        "observe_reference": config.observe_reference,
+        "env_options": env_common(config),
+        "config": to_dict(config),
+    }
+
+
 def load_policy(path: str | Path) -> tuple[PPO, dict[str, Any]]:
     """A trained policy and its ``policy.json`` (read from next to it).
 
+    A checkpoint of a run (``<run>/checkpoints/*.zip``, no ``policy.json`` until the run ends)
+    takes its description from the run's ``config.yaml``.
+
     Raises:
-        InvalidTrainConfig: no such file, or no ``policy.json`` beside it.
+        InvalidTrainConfig: no such file, or no ``policy.json`` beside it nor run around it.
     """
     path = Path(path)
     if path.is_dir():
@@ -585,12 +595,18 @@ def load_policy(path: str | Path) -> tuple[PPO, dict[str, Any]]:
     meta_path = path.with_suffix(".json")
     if not meta_path.exists():
         meta_path = path.with_name(POLICY_META)
-    if not meta_path.exists():
+    run_config = path.parent.parent / CONFIG_FILE
+    if meta_path.exists():
+        meta = cast(dict[str, Any], json.loads(meta_path.read_text()))
+    elif path.parent.name == "checkpoints" and run_config.exists():
+        meta = policy_meta(load_train_config(run_config))
+    else:
         raise InvalidTrainConfig(
             f"policy: no {path.with_suffix('.json').name} next to {path} (written by predyn train)"
         )
-    meta = cast(dict[str, Any], json.loads(meta_path.read_text()))
     model = PPO.load(path, device="cpu")
+    if "timesteps" not in meta:
+        meta["timesteps"] = model.num_timesteps
     return model, meta
 
 

@@ -125,6 +125,16 @@ def test_checkpoints_logs_and_resume(tmp_path, tiny_run, training_reference):
     assert list((out / "tb").rglob("events.out.tfevents.*")), "no TensorBoard event file"
     first = latest_checkpoint(out)
     assert first is not None and first.name == "ppo_512_steps.zip"
+    # A checkpoint runs as the final policy does: its description comes from the run's config.
+    model, meta = load_policy(first)
+    final = load_policy(out / "policy.zip")[1]
+    for key in ("task", "observe_reference", "env_options", "config"):
+        assert meta[key] == final[key], key
+    assert meta["timesteps"] == model.num_timesteps == 512
+    loose = tmp_path / "loose.zip"
+    loose.write_bytes(first.read_bytes())
+    with pytest.raises(InvalidTrainConfig, match="no loose.json next to"):
+        load_policy(loose)
     rows_before = len(list(csv.DictReader((out / "episodes.csv").open())))
 
     resumed_dir = tmp_path / "resumed"
