@@ -845,13 +845,22 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         scales = self.config.reward.scales
         return {name: scales[name] * value for name, value in terms.items()}
 
-    def _tracking_lost(self) -> bool:
+    def tracking_errors(self) -> dict[str, float]:
+        """Distances of the root and the end-effector sites from the reference now, m.
+
+        Tracking is lost when one exceeds ``tracking_limit_m``; empty without a reference.
+        """
         if self.reference is None:
-            return False
+            return {}
         i = min(self.step_count, len(self._ref_qpos) - 1)
         err = np.linalg.norm(self.data.site_xpos[self.ee_sites] - self._ref_ee[i], axis=1)
         root_err = np.linalg.norm(self.root_position - self._ref_qpos[i, :3])
-        return bool(max(float(err.max()), float(root_err)) > self.config.tracking_limit_m)
+        points = zip(END_EFFECTOR_SITES, err.tolist(), strict=True)
+        return {"root": float(root_err), **dict(points)}
+
+    def _tracking_lost(self) -> bool:
+        errors = self.tracking_errors()
+        return bool(errors) and max(errors.values()) > self.config.tracking_limit_m
 
     # ------------------------------------------------------------------------ gym API
     def reset(

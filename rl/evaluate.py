@@ -40,7 +40,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -224,6 +224,25 @@ class Episode:
     wall_seconds: float
     policy_seconds: float
     steps: int
+    end: str = "completed"
+    """Why the episode ended: ``completed`` or what terminated it (:func:`end_reason`)."""
+
+
+def end_reason(env: PredynEnv, info: Mapping[str, Any]) -> str:
+    """What terminated an episode, from its last step's ``info`` (``completed`` if nothing).
+
+    Lost tracking names the point furthest from the reference (the root or an end-effector
+    site): a rifle's muzzle that swings off is not a fall, though it ends the episode as one
+    does.
+    """
+    if info.get("unstable"):
+        return "physics unstable"
+    if info.get("forbidden_contact"):
+        return "forbidden contact"
+    if info.get("tracking_lost"):
+        name, distance = max(env.tracking_errors().items(), key=lambda item: item[1])
+        return f"lost tracking: {name} {distance:.2f} m off"
+    return "completed"
 
 
 def run_policy(
@@ -259,6 +278,7 @@ def run_policy(
             fell = bool(terminated)
             break
     wall = time.perf_counter() - start
+    end = end_reason(env, info) if fell else "completed"
     motion = Motion(
         np.asarray(times),
         np.asarray(qpos),
@@ -267,7 +287,7 @@ def run_policy(
         np.asarray(active),
         np.asarray(feasible),
     )
-    return Episode(motion, fell, float(np.mean(errors)), wall, policy_seconds, len(errors))
+    return Episode(motion, fell, float(np.mean(errors)), wall, policy_seconds, len(errors), end)
 
 
 def _policy_environment(
@@ -519,6 +539,7 @@ def evaluate(
                 "reference": str(sample.reference),
                 "solver_converged": sample.success,
                 "steps": episode.steps,
+                "end": episode.end,
                 "policy": policy_figures,
                 "solver": solver_figures,
             }
@@ -527,7 +548,7 @@ def evaluate(
             f"{sample.id}: aim error {policy_figures['aim_error_deg']:.2f} deg (solver "
             f"{solver_figures['aim_error_deg']:.2f}), joint error "
             f"{policy_figures['joint_error_deg']:.2f} deg, "
-            + ("fell" if episode.fell else "stayed up")
+            + (f"ended at step {episode.steps} ({episode.end})" if episode.fell else "completed")
             + f", {episode.wall_seconds:.2f} s"
         )
         if first is None:

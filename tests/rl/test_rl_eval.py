@@ -36,6 +36,10 @@ def test_eval_writes_every_figure_for_policy_and_solver(tmp_path, tiny_run, held
         "no_fall_share",
     }
     assert result["mean"]["policy"]["fell"] == policy["fell"]
+    assert (row["end"] == "completed") == (policy["fell"] == 0)
+    assert row["end"] in ("completed", "forbidden contact", "physics unstable") or row[
+        "end"
+    ].startswith("lost tracking: ")
     for name in ("metrics.png", "joints.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     assert (tmp_path / "side_by_side.rrd").stat().st_size > 10_000
@@ -91,3 +95,32 @@ def test_an_area_down_but_unloaded_has_no_ncm_margin():
     loaded = figures[None]["min_ncm_margin_m"]
     assert 0.0 < loaded < 0.2  # the first area's centre: its half width or length
     assert figures[1e-14]["min_ncm_margin_m"] == loaded
+
+
+def test_end_reason_names_the_point_that_lost_the_reference(training_reference):
+    import gymnasium as gym
+    import mujoco
+    import numpy as np
+
+    from predyn.rl.evaluate import end_reason
+
+    env = gym.make("predyn/Aim-v0", reference=training_reference, reset_noise_rad=0.0).unwrapped
+    env.reset(seed=0)
+    assert max(env.tracking_errors().values()) < 1e-6  # on the reference's first frame
+    hip = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_JOINT, "left_hip_flexion")
+    assert hip >= 0
+    env.data.qpos[env.model.jnt_qposadr[hip]] += 1.5
+    mujoco.mj_forward(env.model, env.data)
+    errors = env.tracking_errors()
+    for k, name in enumerate(env.ee_sites):
+        site = mujoco.mj_id2name(env.model, mujoco.mjtObj.mjOBJ_SITE, name)
+        expected = np.linalg.norm(env.data.site_xpos[name] - env._ref_ee[0][k])
+        assert errors[site] == pytest.approx(expected)
+    # The hip swings the left leg: its foot's middle moves furthest, the arms stay.
+    assert errors["root"] < 1e-6 and errors["left_knee"] > 0.5 and errors["right_wrist"] < 1e-6
+    assert max(errors, key=errors.get) == "left_middle"
+    lost = {"tracking_lost": True, "forbidden_contact": False, "unstable": False}
+    assert end_reason(env, lost) == f"lost tracking: left_middle {errors['left_middle']:.2f} m off"
+    assert end_reason(env, {**lost, "forbidden_contact": True}) == "forbidden contact"
+    assert end_reason(env, {**lost, "unstable": True}) == "physics unstable"
+    assert end_reason(env, {}) == "completed"
