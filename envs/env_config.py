@@ -264,10 +264,13 @@ def _avatar(value: Any, armor: Any) -> Avatar:
     return avatar
 
 
+def _is_number(value: Any) -> bool:
+    """An int or a float, not a bool (which Python counts as an int)."""
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def _rifle(model: Any, stock_length_m: Any, attachment: int) -> Rifle:
-    if stock_length_m is not None and (
-        isinstance(stock_length_m, bool) or not isinstance(stock_length_m, int | float)
-    ):
+    if stock_length_m is not None and not _is_number(stock_length_m):
         raise InvalidEnvOption(f"stock_length_m: {stock_length_m!r} is not a number in m")
     try:
         return Rifle(
@@ -292,18 +295,14 @@ def _reward(scales: Any) -> RewardConfig:
         )
     merged = dict(DEFAULT_REWARD_SCALES)
     for name, weight in scales.items():
-        if (
-            isinstance(weight, bool)
-            or not isinstance(weight, int | float)
-            or not math.isfinite(weight)
-        ):
+        if not _is_number(weight) or not math.isfinite(weight):
             raise InvalidEnvOption(f"reward_scales[{name!r}]: {weight!r} is not a finite number")
         merged[name] = float(weight)
     return RewardConfig(scales=MappingProxyType(merged))
 
 
 def _frequency(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    if not _is_number(value):
         raise InvalidEnvOption(f"control_frequency_hz: {value!r} is not a number")
     for allowed in ALLOWED_FREQUENCIES_HZ:
         if abs(float(value) - allowed) < 1e-9 and allowed >= 10.0:
@@ -343,10 +342,10 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
     if actuation not in ACTUATIONS:
         raise InvalidEnvOption(f"actuation: {actuation!r} is not allowed; use one of {ACTUATIONS}")
     noise = options.get("reset_noise_rad", EnvConfig.reset_noise_rad)
-    if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0 <= noise < 1:
+    if not _is_number(noise) or not 0 <= noise < 1:
         raise InvalidEnvOption(f"reset_noise_rad: {noise!r} is not allowed; use 0 <= noise < 1 rad")
     hold = options.get("hold_s", HOLD_S)
-    if isinstance(hold, bool) or not isinstance(hold, int | float) or not 0 <= hold <= 10:
+    if not _is_number(hold) or not 0 <= hold <= 10:
         raise InvalidEnvOption(f"hold_s: {hold!r} is not allowed; use 0 <= hold_s <= 10 s")
     record = options.get("record_path")
     if record is not None and not isinstance(record, str | Path):
