@@ -959,6 +959,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         if not np.all(np.isfinite(obs)):
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
             terminated = True
+            info["unstable"] = True  # diverged physics, as the flag says
         self._record_frame(c)
         if self.render_mode == "human":
             self.render()
