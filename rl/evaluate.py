@@ -219,13 +219,17 @@ class Episode:
     """One deterministic episode of the policy."""
 
     motion: Motion
-    fell: bool
+    end: str
+    """Why the episode ended: ``completed`` or what terminated it (:func:`end_reason`)."""
     joint_error_deg: float
     wall_seconds: float
     policy_seconds: float
     steps: int
-    end: str = "completed"
-    """Why the episode ended: ``completed`` or what terminated it (:func:`end_reason`)."""
+
+    @property
+    def fell(self) -> bool:
+        """Terminated before the time limit (a fall, a forbidden contact or lost tracking)."""
+        return self.end != "completed"
 
 
 def end_reason(env: PredynEnv, info: Mapping[str, Any]) -> str:
@@ -260,7 +264,6 @@ def run_policy(
     feasible.append(True)
     policy_seconds = 0.0
     start = time.perf_counter()
-    fell = False
     while True:
         tick = time.perf_counter()
         action, _ = model.predict(obs, deterministic=True)
@@ -275,10 +278,9 @@ def run_policy(
         diff = env.data.qpos[7:] - table.joint_angles[table.at(env.step_count)]
         errors.append(math.degrees(math.sqrt(float(diff @ diff) / diff.size)))
         if terminated or truncated:
-            fell = bool(terminated)
             break
     wall = time.perf_counter() - start
-    end = end_reason(env, info) if fell else "completed"
+    end = end_reason(env, info) if terminated else "completed"
     motion = Motion(
         np.asarray(times),
         np.asarray(qpos),
@@ -287,7 +289,7 @@ def run_policy(
         np.asarray(active),
         np.asarray(feasible),
     )
-    return Episode(motion, fell, float(np.mean(errors)), wall, policy_seconds, len(errors), end)
+    return Episode(motion, end, float(np.mean(errors)), wall, policy_seconds, len(errors))
 
 
 def _policy_environment(
