@@ -22,7 +22,7 @@ from predyn.envs.human.poses import (
     supported_pose,
     vec3,
 )
-from predyn.envs.tasks import TaskSpec, get_task
+from predyn.envs.tasks import InvalidTask, TaskSpec, get_task
 from predyn.envs.tasks.prone import STAND_PRONE_AIM
 from predyn.optim.collision import ClearanceTask
 from predyn.optim.dynamics import qpos_from_coordinates
@@ -113,6 +113,7 @@ def predict(
     warm: Prediction | None = None,
     solvers: MutableMapping[tuple[str, ...], Any] | None = None,
     build_ahead: bool = True,
+    n_parts: int | None = None,
 ) -> Prediction:
     """Solve ``task_name`` for ``human`` aiming at ``target``; write outputs into ``out``.
 
@@ -127,12 +128,28 @@ def predict(
     the least recently used.
 
     ``build_ahead``: for a chained task, build the later parts' solvers in a child process
-    while the first part solves (:func:`predict_chain`).
+    while the first part solves (:func:`predict_chain`). ``n_parts``: for a chained task, solve
+    only its first so many parts (``prone``: 2 is going prone, the reference of
+    ``predyn/Prone-v0``); a task that is not a chain refuses it.
     """
     if task_name in CHAINS:
+        parts = CHAINS[task_name]
+        if n_parts is not None and not 1 <= n_parts <= len(parts):
+            raise InvalidTask(
+                f"{task_name} has {len(parts)} parts; {n_parts} is not allowed, use 1-{len(parts)}"
+            )
         return predict_chain(
-            task_name, human, target, config, out, progress, build_ahead=build_ahead
+            task_name,
+            human,
+            target,
+            config,
+            out,
+            progress,
+            n_parts=n_parts,
+            build_ahead=build_ahead,
         )
+    if n_parts is not None:
+        raise InvalidTask(f"{task_name} is one problem, not a chain of parts: n_parts is for prone")
     task = get_task(task_name)
     target_v = np.asarray(task.default_target if target is None else target, dtype=float)
     check_target(task, target_v)

@@ -207,6 +207,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
             out,
             progress=print,
             build_ahead=args.build_ahead,
+            n_parts=args.parts,
         )
     except (UnreachableTarget, InvalidTask) as err:
         print(f"predyn solve: error: {err}", file=sys.stderr)
@@ -352,6 +353,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="prone: build each part's solver in turn in this process, instead of the later "
         "parts' in a second process while the first part solves (that needs two cores and "
         "room for three solvers: 3-4 GB each)",
+    )
+    p.add_argument(
+        "--parts",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="prone: solve only the first N of its three parts (2: going prone, which is the "
+        "reference of predyn/Prone-v0, without the aim while prone)",
     )
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/solve", help="output folder")

@@ -435,3 +435,22 @@ def test_a_start_on_joint_limits_leaves_the_active_rows_independent(human):
     active = np.vstack([jac, np.eye(len(x))[at_bound]])
     singular = np.linalg.svd(active, compute_uv=False)
     assert singular[-1] > 1e-8 * singular[0], (len(at_bound), singular[-3:])
+
+
+@pytest.mark.parametrize(
+    "task, parts, words",
+    [("aim", 2, "not a chain"), ("prone", 4, "has 3 parts"), ("prone", 0, ">= 1")],
+)
+def test_cli_parts_outside_the_chain_exit_with_a_message(tmp_path, capsys, task, parts, words):
+    from predyn.cli import main
+
+    argv = ["solve", task, "--parts", str(parts), "--out", str(tmp_path)]
+    if parts < 1:  # argparse refuses it before any solve
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 2
+    else:
+        assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err
+    assert not any(tmp_path.iterdir())  # nothing was solved or written
