@@ -195,6 +195,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             include_unconverged=args.include_unconverged,
             record=not args.no_record,
             progress=print,
+            noisy_starts=args.noisy_starts,
+            start_noise_rad=args.start_noise,
         )
     except (InvalidEvaluation, InvalidTrainConfig, InvalidDataset, InvalidEnvOption) as err:
         return _error("eval", err)
@@ -223,9 +225,7 @@ def add_subcommands(subparsers: Any) -> None:
         help="targets on a grid of the box, points per axis (default: 3 3 1)",
     )
     which.add_argument("--samples", type=positive_int, help="random targets in the box")
-    p.add_argument(
-        "--low", nargs=3, type=float, metavar=("X", "Y", "Z"), help="box corner, m"
-    )
+    p.add_argument("--low", nargs=3, type=float, metavar=("X", "Y", "Z"), help="box corner, m")
     p.add_argument(
         "--high",
         nargs=3,
@@ -366,6 +366,22 @@ def add_subcommands(subparsers: Any) -> None:
         "--include-unconverged",
         action="store_true",
         help="also use references whose solve did not converge",
+    )
+    p.add_argument(
+        "--noisy-starts",
+        type=nonnegative_int,
+        default=0,
+        metavar="N",
+        help="also run each target N times with the start's joint angles perturbed (see "
+        "--start-noise) and report how many completed (default 0)",
+    )
+    p.add_argument(
+        "--start-noise",
+        type=positive_float,
+        default=0.01,
+        metavar="RAD",
+        help="uniform joint-angle noise of the noisy starts, rad (default 0.01, the "
+        "environments' reset noise)",
     )
     p.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p.set_defaults(func=_cmd_eval)

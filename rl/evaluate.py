@@ -28,6 +28,13 @@ wall_seconds                wall time to produce the motion, s (policy: the epis
 policy_seconds              policy inference only, s (policy)
 ==========================  ===============================================================
 
+With ``noisy_starts`` N, each target is also run N more times, each start's joint angles
+perturbed by uniform noise of ``start_noise_rad`` (the environments' own ``reset_noise_rad``,
+0.01 rad by default; seeds 1..N): the figures above stay the noise-free episode's, and
+``eval.json`` adds per target how many of those episodes completed and how each ended, and
+the completed share over all of them as a goal (``no_fall_share_noisy``, the same 95 %). A
+policy whose noise-free episode completes only on a knife edge shows there.
+
 ``evaluate`` writes ``eval.json`` (per target and means, for both, the goals checked and
 whether the references are the policy's training ones or held out),
 ``metrics.png`` (every figure per target, policy against solver), ``joints.png`` (a few joint
@@ -104,6 +111,8 @@ PLOTTED_JOINTS = (
 NCM_TOLERANCE = 1e-6
 """Relative tolerance of the solver's contact rows when counting infeasible nodes."""
 STARTS = ("reference", "task")
+START_NOISE_RAD = 0.01
+"""Default start noise of the noisy episodes: the environments' default ``reset_noise_rad``."""
 
 
 class InvalidEvaluation(ValueError):
@@ -293,10 +302,10 @@ def run_policy(
 
 
 def _policy_environment(
-    task: str, sample: DatasetSample, meta: dict[str, Any], start: str
+    task: str, sample: DatasetSample, meta: dict[str, Any], start: str, noise_rad: float = 0.0
 ) -> tuple[Any, PredynEnv]:
     options = dict(meta.get("env_options", {}))
-    options["reset_noise_rad"] = 0.0
+    options["reset_noise_rad"] = noise_rad
     scenario = scenario_from_reference(str(sample.reference), sample.id)
     if start == "task":
         if meta.get("observe_reference"):
@@ -331,12 +340,14 @@ def _training_references(meta: dict[str, Any]) -> set[str] | None:
         return None
 
 
-def _goals(policy: dict[str, float], solver: dict[str, float]) -> dict[str, Any]:
+def _goals(
+    policy: dict[str, float], solver: dict[str, float], noisy_completed: float | None = None
+) -> dict[str, Any]:
     effort_ratio = policy["effort"] / solver["effort"] if solver["effort"] > 0 else math.nan
     speedup = (
         solver["wall_seconds"] / policy["wall_seconds"] if policy["wall_seconds"] > 0 else math.nan
     )
-    return {
+    goals = {
         "aim_error_deg": {
             "for": "held-out",
             "value": policy["aim_error_deg"],
@@ -368,6 +379,14 @@ def _goals(policy: dict[str, float], solver: dict[str, float]) -> dict[str, Any]
             "met": bool(1.0 - policy["fell"] >= GOALS["training_no_fall_share"]),
         },
     }
+    if noisy_completed is not None:
+        goals["no_fall_share_noisy"] = {
+            "for": "training",
+            "value": noisy_completed,
+            "goal": f">= {GOALS['training_no_fall_share']}",
+            "met": bool(noisy_completed >= GOALS["training_no_fall_share"]),
+        }
+    return goals
 
 
 def _table(rows: list[dict[str, Any]], means: dict[str, dict[str, float]]) -> str:
@@ -437,8 +456,11 @@ def record_side_by_side(
 ) -> Path:
     """A rerun recording of the policy's motion next to the reference (offset to the left)."""
     parent = mujoco.MjSpec.from_string(env.human.mjcf)
-    parent.attach(mujoco.MjSpec.from_string(env.human.mjcf), prefix="reference/",
-                  frame=parent.worldbody.add_frame())
+    parent.attach(
+        mujoco.MjSpec.from_string(env.human.mjcf),
+        prefix="reference/",
+        frame=parent.worldbody.add_frame(),
+    )
     model = parent.compile()
     nq = env.model.nq
     frames = len(episode.motion.times)
@@ -473,14 +495,27 @@ def evaluate(
     include_unconverged: bool = False,
     record: bool = True,
     progress: Callable[[str], object] = print,
+    noisy_starts: int = 0,
+    start_noise_rad: float = START_NOISE_RAD,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on every reference of ``references``; write and return eval.json.
+
+    ``noisy_starts`` more episodes per target start with joint noise of ``start_noise_rad``
+    (see the module docstring).
 
     Raises:
         InvalidEvaluation: a bad option, no reference, or references of another task.
     """
     if start not in STARTS:
         raise InvalidEvaluation(f"start: {start!r} is not allowed; use one of {STARTS}")
+    if isinstance(noisy_starts, bool) or not isinstance(noisy_starts, int) or noisy_starts < 0:
+        raise InvalidEvaluation(
+            f"noisy_starts: {noisy_starts!r} is not allowed; use a whole number >= 0"
+        )
+    if not (math.isfinite(start_noise_rad) and start_noise_rad > 0.0):
+        raise InvalidEvaluation(
+            f"start_noise_rad: {start_noise_rad!r} is not allowed; use a number > 0"
+        )
     model, meta = load_policy(policy)
     task = str(meta["task"])
     samples = list(reference_samples(references, include_unconverged))
@@ -533,19 +568,17 @@ def evaluate(
             "wall_seconds": math.nan if wall is None else float(wall),
             "policy_seconds": math.nan,
         }
-        rows.append(
-            {
-                "id": sample.id,
-                "target": list(sample.target),
-                "avatar": sample.avatar,
-                "reference": str(sample.reference),
-                "solver_converged": sample.success,
-                "steps": episode.steps,
-                "end": episode.end,
-                "policy": policy_figures,
-                "solver": solver_figures,
-            }
-        )
+        row = {
+            "id": sample.id,
+            "target": list(sample.target),
+            "avatar": sample.avatar,
+            "reference": str(sample.reference),
+            "solver_converged": sample.success,
+            "steps": episode.steps,
+            "end": episode.end,
+            "policy": policy_figures,
+            "solver": solver_figures,
+        }
         progress(
             f"{sample.id}: aim error {policy_figures['aim_error_deg']:.2f} deg (solver "
             f"{solver_figures['aim_error_deg']:.2f}), joint error "
@@ -553,6 +586,15 @@ def evaluate(
             + (f"ended at step {episode.steps} ({episode.end})" if episode.fell else "completed")
             + f", {episode.wall_seconds:.2f} s"
         )
+        if noisy_starts:
+            row["noisy"] = _noisy_episodes(
+                model, task, sample, meta, start, table, noisy_starts, start_noise_rad
+            )
+            progress(
+                f"  with start noise {start_noise_rad:g} rad: {row['noisy']['completed']} of "
+                f"{noisy_starts} completed"
+            )
+        rows.append(row)
         if first is None:
             first = (env, episode, table)
         else:
@@ -561,6 +603,9 @@ def evaluate(
         "policy": _means([r["policy"] for r in rows]),
         "solver": _means([r["solver"] for r in rows]),
     }
+    noisy_completed = None
+    if noisy_starts:
+        noisy_completed = sum(r["noisy"]["completed"] for r in rows) / (noisy_starts * len(rows))
     result: dict[str, Any] = {
         "policy": str(policy),
         "task": task,
@@ -568,8 +613,14 @@ def evaluate(
         "references_are": kind,
         "targets": rows,
         "mean": means,
-        "goals": _goals(means["policy"], means["solver"]),
+        "goals": _goals(means["policy"], means["solver"], noisy_completed),
     }
+    if noisy_starts:
+        result["noisy_starts"] = {
+            "episodes_per_target": noisy_starts,
+            "start_noise_rad": start_noise_rad,
+            "completed_share": noisy_completed,
+        }
     paths = {"eval": out / "eval.json", "metrics plot": _plot_metrics(rows, out / "metrics.png")}
     env, episode, table = cast(tuple[PredynEnv, Episode, ReferenceTable], first)
     paths["joints plot"] = _plot_joints(episode, table, out / "joints.png")
@@ -588,6 +639,27 @@ def evaluate(
     for label, path in paths.items():
         progress(f"  {label:<14} {path}")
     return result
+
+
+def _noisy_episodes(
+    model: Any,
+    task: str,
+    sample: DatasetSample,
+    meta: dict[str, Any],
+    start: str,
+    table: ReferenceTable,
+    episodes: int,
+    noise_rad: float,
+) -> dict[str, Any]:
+    """``episodes`` more episodes of one target, their starts perturbed (seeds 1..episodes)."""
+    slot_env, env = _policy_environment(task, sample, meta, start, noise_rad)
+    runs = [run_policy(model, slot_env, env, table, seed=seed) for seed in range(1, episodes + 1)]
+    slot_env.close()
+    return {
+        "completed": sum(not run.fell for run in runs),
+        "steps": [run.steps for run in runs],
+        "ends": [run.end for run in runs],
+    }
 
 
 def _json_number(value: Any) -> Any:

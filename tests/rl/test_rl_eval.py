@@ -68,6 +68,58 @@ def test_eval_from_the_task_start_and_bad_options(
         evaluate(tiny_run.policy, [held_out_reference], tmp_path, start="middle")
 
 
+@pytest.mark.slow
+def test_noisy_starts_count_their_episodes_and_perturb_the_start(
+    tmp_path, tiny_run, training_reference
+):
+    import numpy as np
+
+    from predyn.rl.dataset import reference_samples
+    from predyn.rl.evaluate import _policy_environment
+    from predyn.rl.train import load_policy
+
+    lines: list[str] = []
+    result = evaluate(
+        tiny_run.policy,
+        [training_reference],
+        tmp_path,
+        record=False,
+        progress=lines.append,
+        noisy_starts=3,
+        start_noise_rad=0.05,
+    )
+    noisy = result["targets"][0]["noisy"]
+    assert len(noisy["steps"]) == len(noisy["ends"]) == 3
+    assert noisy["completed"] == noisy["ends"].count("completed")
+    assert all(steps >= 1 for steps in noisy["steps"])
+    assert result["noisy_starts"] == {
+        "episodes_per_target": 3,
+        "start_noise_rad": 0.05,
+        "completed_share": noisy["completed"] / 3,
+    }
+    goal = result["goals"]["no_fall_share_noisy"]
+    assert goal["value"] == noisy["completed"] / 3 and goal["met"] == (goal["value"] >= 0.95)
+    assert json.loads((tmp_path / "eval.json").read_text())["targets"][0]["noisy"] == noisy
+    assert any("with start noise 0.05 rad" in line for line in lines)
+    # The noisy episodes start off the reference's first frame, within the noise, each its own.
+    _, meta = load_policy(tiny_run.policy)
+    sample = next(iter(reference_samples([training_reference], False)))
+    slot_env, env = _policy_environment("aim", sample, meta, "reference", 0.05)
+    starts = []
+    for seed in (1, 2):
+        slot_env.reset(seed=seed)
+        starts.append(env.data.qpos[7:].copy())
+    offset = starts[0] - env._ref_qpos[0, 7:]
+    assert 0.01 < np.abs(offset).max() <= 0.05 + 1e-9
+    assert not np.allclose(starts[0], starts[1])
+    for bad, words in (
+        (dict(noisy_starts=-1), "noisy_starts"),
+        (dict(start_noise_rad=0.0), "start_noise_rad"),
+    ):
+        with pytest.raises(InvalidEvaluation, match=words):
+            evaluate(tiny_run.policy, [training_reference], tmp_path, **bad)
+
+
 def test_an_area_down_but_unloaded_has_no_ncm_margin():
     """A rounding-sized wrench (its moment a million times its force) puts its NCM point
     metres away; the motion's smallest margin is the loaded area's."""
