@@ -114,7 +114,8 @@ MANUAL = """
     ``forbidden_contact``, ``tracking_lost``, ``unstable``.
 
     **Episode.** Starts standing (or at the reference's first frame; with
-    ``reference_init="random"`` at a frame drawn over the task's duration) with uniform noise of
+    ``reference_init="random"`` at a frame drawn over the task's duration, with
+    ``"random_with_hold"`` over the duration and the hold after it) with uniform noise of
     ``reset_noise_rad`` on joint angles and velocities. Terminates when a body part that no
     task area belongs to touches the ground off the areas (the thigh's end beside a kneeling
     knee is on the knee's area), when tracking is lost (a tracked point or the

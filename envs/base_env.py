@@ -873,9 +873,11 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         mujoco.mj_resetData(m, d)
         start = 0
         if self.reference is not None:
-            if self.config.reference_init == "random":
-                motion_steps = int(round(self.task.duration_s / self.config.control_dt))
-                start = int(self.np_random.integers(0, motion_steps))
+            if self.config.reference_init != "first":
+                span = self.task.duration_s
+                if self.config.reference_init == "random_with_hold":
+                    span += self.config.hold_s
+                start = int(self.np_random.integers(0, int(round(span / self.config.control_dt))))
             d.qpos[:] = self._ref_qpos[start]
             d.qvel[:] = self._ref_qvel[start]
         else:

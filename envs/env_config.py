@@ -28,10 +28,12 @@ DEFAULT_CONTROL_FREQUENCY_HZ = 100.0
 """Policy decisions per second by default (5 physics steps of 2 ms each)."""
 HOLD_S = 0.5
 """Time the episode goes on after the task's duration, holding the final posture, s."""
-REFERENCE_INITS: tuple[str, ...] = ("first", "random")
+REFERENCE_INITS: tuple[str, ...] = ("first", "random", "random_with_hold")
 """``first``: episodes start at the reference's first frame; ``random``: at a frame drawn
-uniformly over the task's duration (reference-state initialisation)."""
-ReferenceInit = Literal["first", "random"]
+uniformly over the task's duration (reference-state initialisation); ``random_with_hold``:
+over the task's duration and the ``hold_s`` after it, so that holding the end is trained from
+its start too, not only by the episodes that get there."""
+ReferenceInit = Literal["first", "random", "random_with_hold"]
 ACTUATIONS: tuple[str, ...] = ("pd", "torque")
 """``pd``: position servos with the model's torque limits as force limits; ``torque``: motors."""
 Actuation = Literal["pd", "torque"]
@@ -178,8 +180,8 @@ OPTIONS: dict[str, str] = {
     "rifle_model": "'m4' or 'm16'",
     "target": "(x, y, z) in m, or {'low': (x, y, z), 'high': (x, y, z)} for a uniform box",
     "reference": "path of a reference .npz file (predyn.envs.reference)",
-    "reference_init": f"one of {REFERENCE_INITS}: start at the reference's first frame or at a "
-    "random frame of the task's duration",
+    "reference_init": f"one of {REFERENCE_INITS}: start at the reference's first frame, at a "
+    "random frame of the task's duration, or of the duration and the hold",
     "reward_scales": f"mapping of term name to weight; terms: {', '.join(REWARD_TERMS)}",
     "control_frequency_hz": "a divisor of 500 Hz between 10 and 500 (e.g. 50, 100, 125, 250)",
     "actuation": f"one of {ACTUATIONS}",

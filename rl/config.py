@@ -131,6 +131,10 @@ class TrainConfig:
     target and the avatar only, so it runs on new targets without a solver."""
     reference_state_init: bool = True
     """Start episodes at a random frame of the reference (else at its first frame)."""
+    reference_init_hold: bool = False
+    """With ``reference_state_init``, draw the start over the hold after the task's duration
+    as well (``reference_init="random_with_hold"``): the held end is then trained from its
+    start, not only by the episodes that reach it."""
     target_low: tuple[float, float, float] | None = None
     """Without references: lower corner of the box targets are drawn from, m (with
     ``target_high``); ``None``: the task's default target."""

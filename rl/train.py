@@ -146,13 +146,20 @@ def env_common(config: TrainConfig) -> dict[str, Any]:
     return common
 
 
+def reference_init(config: TrainConfig) -> str:
+    """The environments' ``reference_init`` for a run."""
+    if not config.reference_state_init:
+        return "first"
+    return "random_with_hold" if config.reference_init_hold else "random"
+
+
 def make_scenario_env(config: TrainConfig, scenarios: Sequence[Scenario]) -> ScenarioEnv:
     """A :class:`ScenarioEnv` of the run (reference-state initialisation as configured)."""
     return ScenarioEnv(
         config.task,
         scenarios,
         config.observe_reference,
-        "random" if config.reference_state_init else "first",
+        reference_init(config),
         **env_common(config),
     )
 

@@ -38,6 +38,28 @@ def test_random_reference_frames_start_episodes(training_reference):
     assert first.unwrapped.step_count == 0  # the default is unchanged
 
 
+def test_random_starts_with_hold_reach_into_the_held_end(training_reference):
+    env = gym.make(
+        "predyn/Aim-v0",
+        reference=training_reference,
+        reference_init="random_with_hold",
+        reset_noise_rad=0,
+        control_frequency_hz=25,
+        hold_s=1.0,
+    )
+    u = env.unwrapped
+    motion, episode = 25, 50  # the aim task's second, and the hold's after it, at 25 Hz
+    starts = []
+    for seed in range(40):
+        env.reset(seed=seed)
+        starts.append(u.step_count)
+        np.testing.assert_allclose(u.data.qpos, u._ref_qpos[u.step_count])
+    assert 0 <= min(starts) and max(starts) < episode
+    # Uniform over 50 frames: 40 draws all in the first 25 has odds of 2^-40.
+    assert sum(s >= motion for s in starts) > 5
+    np.testing.assert_allclose(u._ref_qpos[motion:episode], np.tile(u._ref_qpos[motion], (25, 1)))
+
+
 def test_hidden_reference_gives_the_layout_of_an_env_without_one(training_reference):
     slot = make_scenario_env("aim", scenario_from_reference(training_reference), False)
     plain = gym.make("predyn/Aim-v0")

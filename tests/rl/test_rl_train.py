@@ -18,7 +18,7 @@ from predyn.rl.config import (
     load_train_config,
     nest,
 )
-from predyn.rl.train import env_common, latest_checkpoint, load_policy, train
+from predyn.rl.train import env_common, latest_checkpoint, load_policy, reference_init, train
 
 
 def test_named_configs_load_and_override_defaults():
@@ -35,6 +35,11 @@ def test_named_configs_load_and_override_defaults():
     assert load_train_config("kneel").include_unconverged
     assert env_common(load_train_config("kneel"))["hold_s"] == 0.5
     assert env_common(load_train_config("kneel", {"hold_s": 1.5}))["hold_s"] == 1.5
+    assert reference_init(load_train_config("kneel")) == "random"
+    assert reference_init(load_train_config("kneel", {"reference_init_hold": True})) == (
+        "random_with_hold"
+    )
+    assert reference_init(load_train_config("kneel", {"reference_state_init": False})) == "first"
     prone = load_train_config("prone")
     assert prone.references == () and len(prone.avatars) == 4
     assert nest({"ppo.n_steps": 8, "bc": {"episodes": 2}}) == {
