@@ -133,11 +133,6 @@ def predict(
     ``predyn/Prone-v0``); a task that is not a chain refuses it.
     """
     if task_name in CHAINS:
-        parts = CHAINS[task_name]
-        if n_parts is not None and not 1 <= n_parts <= len(parts):
-            raise InvalidTask(
-                f"{task_name} has {len(parts)} parts; {n_parts} is not allowed, use 1-{len(parts)}"
-            )
         return predict_chain(
             task_name,
             human,
@@ -271,7 +266,8 @@ def predict_chain(
 ) -> Prediction:
     """Solve the parts of a chained task in order (``prone``: stand, go prone, aim prone).
 
-    ``n_parts`` solves only the first so many parts (``prone``: 2 is going prone alone).
+    ``n_parts`` solves only the first so many parts (``prone``: 2 is going prone alone); a
+    number outside 1 to the chain's length raises :class:`InvalidTask`.
     ``guesses`` (solved parts of the same chain, e.g. with the other contact model) start the
     parts they cover from their motions instead of inverse-kinematics postures.
 
@@ -289,7 +285,12 @@ def predict_chain(
     60 s each for the prone parts). Three solvers are then held at once (3-4 GB each for the
     prone parts).
     """
-    parts = CHAINS[chain_name][:n_parts]
+    parts = CHAINS[chain_name]
+    if n_parts is not None and not 1 <= n_parts <= len(parts):
+        raise InvalidTask(
+            f"{chain_name} has {len(parts)} parts; {n_parts} is not allowed, use 1-{len(parts)}"
+        )
+    parts = parts[:n_parts]
     config = replace(config or SolverConfig(), acceptable_obj_change_tol=CHAIN_OBJECTIVE_CHANGE)
     target_v = np.asarray(parts[-1].default_target if target is None else target, dtype=float)
     check_target(parts[-1], target_v)
