@@ -28,6 +28,9 @@ wall_seconds                wall time to produce the motion, s (policy: the epis
 policy_seconds              policy inference only, s (policy)
 ==========================  ===============================================================
 
+The goals' effort ratio and speed-up are taken over the targets whose episode completed: a
+motion cut short costs less effort and time than a whole one.
+
 With ``noisy_starts`` N, each target is also run N more times, each start's joint angles
 perturbed by uniform noise of ``start_noise_rad`` (the environments' own ``reset_noise_rad``,
 0.01 rad by default; seeds 1..N): the figures above stay the noise-free episode's, and
@@ -340,13 +343,31 @@ def _training_references(meta: dict[str, Any]) -> set[str] | None:
         return None
 
 
+def _completed_ratios(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
+    """Effort ratio and speed-up over the targets whose episode completed (NaN: none did).
+
+    A motion cut short costs less effort and time than a whole one: counted in, a fall would
+    bring the policy nearer the effort goal and further past the speed goal.
+    """
+    done = [r for r in rows if r["end"] == "completed"]
+    if not done:
+        return math.nan, math.nan
+
+    def total(who: str, figure: str) -> float:
+        return float(sum(r[who][figure] for r in done))
+
+    effort = total("solver", "effort")
+    wall = total("policy", "wall_seconds")
+    effort_ratio = total("policy", "effort") / effort if effort > 0 else math.nan
+    return effort_ratio, total("solver", "wall_seconds") / wall if wall > 0 else math.nan
+
+
 def _goals(
-    policy: dict[str, float], solver: dict[str, float], noisy_completed: float | None = None
+    policy: dict[str, float],
+    rows: Sequence[dict[str, Any]],
+    noisy_completed: float | None = None,
 ) -> dict[str, Any]:
-    effort_ratio = policy["effort"] / solver["effort"] if solver["effort"] > 0 else math.nan
-    speedup = (
-        solver["wall_seconds"] / policy["wall_seconds"] if policy["wall_seconds"] > 0 else math.nan
-    )
+    effort_ratio, speedup = _completed_ratios(rows)
     goals = {
         "aim_error_deg": {
             "for": "held-out",
@@ -357,13 +378,13 @@ def _goals(
         "effort_ratio": {
             "for": "held-out",
             "value": effort_ratio,
-            "goal": f"<= {GOALS['effort_ratio']}",
+            "goal": f"<= {GOALS['effort_ratio']} over the completed targets",
             "met": bool(effort_ratio <= GOALS["effort_ratio"]),
         },
         "speedup": {
             "for": "held-out",
             "value": speedup,
-            "goal": f">= {GOALS['speedup']:.0f}",
+            "goal": f">= {GOALS['speedup']:.0f} over the completed targets",
             "met": bool(speedup >= GOALS["speedup"]),
         },
         "joint_error_deg": {
@@ -613,7 +634,7 @@ def evaluate(
         "references_are": kind,
         "targets": rows,
         "mean": means,
-        "goals": _goals(means["policy"], means["solver"], noisy_completed),
+        "goals": _goals(means["policy"], rows, noisy_completed),
     }
     if noisy_starts:
         result["noisy_starts"] = {

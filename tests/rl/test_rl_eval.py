@@ -120,6 +120,26 @@ def test_noisy_starts_count_their_episodes_and_perturb_the_start(
             evaluate(tiny_run.policy, [training_reference], tmp_path, **bad)
 
 
+def test_effort_ratio_and_speedup_count_the_completed_targets_only():
+    import math
+
+    from predyn.rl.evaluate import _completed_ratios
+
+    def row(end, effort, wall, solver_effort, solver_wall):
+        return {
+            "end": end,
+            "policy": {"effort": effort, "wall_seconds": wall},
+            "solver": {"effort": solver_effort, "wall_seconds": solver_wall},
+        }
+
+    whole = [row("completed", 30.0, 1.0, 20.0, 100.0), row("completed", 10.0, 1.0, 20.0, 300.0)]
+    cut = row("lost tracking: head_top 0.51 m off", 1.0, 0.1, 20.0, 200.0)
+    assert _completed_ratios(whole) == (1.0, 200.0)
+    # A fall's small effort and short episode do not count: without this, 41 / 60 and 600 / 2.1.
+    assert _completed_ratios([*whole, cut]) == (1.0, 200.0)
+    assert all(math.isnan(v) for v in _completed_ratios([cut]))
+
+
 def test_an_area_down_but_unloaded_has_no_ncm_margin():
     """A rounding-sized wrench (its moment a million times its force) puts its NCM point
     metres away; the motion's smallest margin is the loaded area's."""
