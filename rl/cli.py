@@ -378,10 +378,10 @@ def add_subcommands(subparsers: Any) -> None:
     p.add_argument(
         "--start-noise",
         type=positive_float,
-        default=0.01,
+        default=None,
         metavar="RAD",
-        help="uniform joint-angle noise of the noisy starts, rad (default 0.01, the "
-        "environments' reset noise)",
+        help="uniform joint-angle noise of the noisy starts, rad (default: the "
+        "environments' reset noise, 0.01)",
     )
     p.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p.set_defaults(func=_cmd_eval)

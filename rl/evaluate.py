@@ -67,6 +67,7 @@ from predyn.envs import rewards  # noqa: E402
 from predyn.envs.base_env import GROUND_MU, PredynEnv  # noqa: E402
 from predyn.envs.contact import ContactArea, carries_load  # noqa: E402
 from predyn.envs.contact.ncm import linear_constraints_satisfied, ncm_constraint  # noqa: E402
+from predyn.envs.env_config import EnvConfig  # noqa: E402
 from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
 from predyn.envs.recording import record_motion  # noqa: E402
 from predyn.envs.reference import Reference, load_reference  # noqa: E402
@@ -114,8 +115,6 @@ PLOTTED_JOINTS = (
 NCM_TOLERANCE = 1e-6
 """Relative tolerance of the solver's contact rows when counting infeasible nodes."""
 STARTS = ("reference", "task")
-START_NOISE_RAD = 0.01
-"""Default start noise of the noisy episodes: the environments' default ``reset_noise_rad``."""
 
 
 class InvalidEvaluation(ValueError):
@@ -517,12 +516,12 @@ def evaluate(
     record: bool = True,
     progress: Callable[[str], object] = print,
     noisy_starts: int = 0,
-    start_noise_rad: float = START_NOISE_RAD,
+    start_noise_rad: float | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on every reference of ``references``; write and return eval.json.
 
     ``noisy_starts`` more episodes per target start with joint noise of ``start_noise_rad``
-    (see the module docstring).
+    (``None``: the environments' default ``reset_noise_rad``; see the module docstring).
 
     Raises:
         InvalidEvaluation: a bad option, no reference, or references of another task.
@@ -533,6 +532,8 @@ def evaluate(
         raise InvalidEvaluation(
             f"noisy_starts: {noisy_starts!r} is not allowed; use a whole number >= 0"
         )
+    if start_noise_rad is None:
+        start_noise_rad = EnvConfig.reset_noise_rad
     if not (math.isfinite(start_noise_rad) and start_noise_rad > 0.0):
         raise InvalidEvaluation(
             f"start_noise_rad: {start_noise_rad!r} is not allowed; use a number > 0"
