@@ -1,4 +1,4 @@
-"""What a solve writes: reference.npz, report.json, plots and a rerun recording."""
+"""What a solve writes: reference.npz, solution.npz, report.json, plots and a rerun recording."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from predyn.optim.export import (  # noqa: E402
     world_areas,
 )
 from predyn.optim.problem import PredictiveProblem  # noqa: E402
-from predyn.optim.solve import Solution  # noqa: E402
+from predyn.optim.solve import Solution, largest_violations, solution_bytes  # noqa: E402
 
 PLOTTED_JOINTS = (
     "lumbar_flexion",
@@ -135,6 +135,7 @@ def build_report(
         "iterations": solution.iterations,
         "solve_seconds": solution.seconds,
         "max_constraint_violation": solution.max_violation,
+        "largest_violations": largest_violations(problem, solution.x),
         "contact": problem.config.contact,
         "azimuth_deg": problem.config.azimuth_deg,
         "mu": problem.config.mu,
@@ -318,6 +319,8 @@ def write_outputs(
         problem, solution, figures, extra={"npoa_angle_deg": report["npoa_angle_deg"]}
     )
     paths = {"reference": reference.save(out / "reference.npz")}
+    paths["solution"] = out / "solution.npz"
+    paths["solution"].write_bytes(solution_bytes(solution))
     report_path = out / "report.json"
     report_path.write_text(json.dumps(report, indent=2))
     paths["report"] = report_path

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import multiprocessing
 import time
 import traceback
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import casadi as ca
@@ -380,15 +382,47 @@ def _serve_solvers(
 
 def constraint_violation(problem: PredictiveProblem, x: NDArray[np.float64]) -> dict[str, float]:
     """Largest violation of each labelled constraint block at ``x``."""
-    out = {}
+    g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
+    g = g.ravel()
+    out: dict[str, float] = {}
+    start = 0
     for c in problem.constraints:
-        value = np.asarray(
-            ca.Function("g", [problem.x, problem.p], [c.g])(x, problem.target)
-        ).ravel()
-        out[c.label] = float(
-            max(0.0, np.max(c.lb - value, initial=0.0), np.max(value - c.ub, initial=0.0))
-        )
+        value = g[start : start + c.lb.shape[0]]
+        start += c.lb.shape[0]
+        worst = max(0.0, np.max(c.lb - value, initial=0.0), np.max(value - c.ub, initial=0.0))
+        out[c.label] = max(out.get(c.label, 0.0), float(worst))  # a label may name two blocks
     return out
+
+
+def largest_violations(
+    problem: PredictiveProblem, x: NDArray[np.float64], count: int = 8
+) -> dict[str, float]:
+    """The ``count`` constraint blocks most violated at ``x`` (label: violation), worst first.
+
+    Blocks met exactly are left out.
+    """
+    ranked = sorted(constraint_violation(problem, x).items(), key=lambda kv: -kv[1])
+    return {label: v for label, v in ranked[:count] if v > 0.0}
+
+
+def solution_bytes(solution: Solution) -> bytes:
+    """The fields of a :class:`Solution` as ``.npz`` bytes (:func:`load_solution` reads them)."""
+    buffer = io.BytesIO()
+    arrays: dict[str, Any] = {k: np.asarray(v) for k, v in solution._asdict().items()}
+    np.savez_compressed(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def load_solution(source: str | Path | bytes) -> Solution:
+    """A :class:`Solution` from a ``solution.npz`` file or its bytes."""
+    data = io.BytesIO(source) if isinstance(source, bytes) else source
+    with np.load(data, allow_pickle=False) as arrays:
+        values: dict[str, Any] = {}
+        for name in Solution._fields:
+            value = np.array(arrays[name])
+            values[name] = value.item() if value.ndim == 0 else value
+    values["area_names"] = tuple(str(a) for a in values["area_names"])
+    return Solution(**values)
 
 
 def _solution(

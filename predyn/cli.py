@@ -280,7 +280,8 @@ def build_parser() -> argparse.ArgumentParser:
         "solve",
         help="predict a motion by optimisation (IPOPT)",
         description="Predict a motion with the predictive-dynamics solver and "
-        "write reference.npz, report.json, plots and motion.rrd.",
+        "write reference.npz, solution.npz (the decision vector and multipliers), "
+        "report.json, plots and motion.rrd.",
     )
     p.add_argument(
         "task",

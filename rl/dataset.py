@@ -24,7 +24,6 @@ and returns the files' bytes, so the workers need no shared file system.
 
 from __future__ import annotations
 
-import io
 import itertools
 import json
 import math
@@ -144,26 +143,6 @@ def plan_samples(
 
 
 # ------------------------------------------------------------------------------ one solve
-def _solution_bytes(solution: Any) -> bytes:
-    """The fields of a :class:`~predyn.optim.solve.Solution` as ``.npz`` bytes."""
-    buffer = io.BytesIO()
-    arrays: dict[str, Any] = {k: np.asarray(v) for k, v in solution._asdict().items()}
-    np.savez_compressed(buffer, **arrays)
-    return buffer.getvalue()
-
-
-def _solution_from_bytes(data: bytes) -> Any:
-    from predyn.optim.solve import Solution
-
-    with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
-        values: dict[str, Any] = {}
-        for name in Solution._fields:
-            value = np.array(arrays[name])
-            values[name] = value.item() if value.ndim == 0 else value
-        values["area_names"] = tuple(str(a) for a in values["area_names"])
-    return Solution(**values)
-
-
 SOLVER_CACHE_SIZE = 4
 """Built solvers kept per process (a cold and a warm one per task, avatar and options)."""
 _SOLVERS: dict[tuple[str, ...], Any] = {}
@@ -188,15 +167,14 @@ def solve_sample(
     from predyn.optim.export import to_reference
     from predyn.optim.predict import Prediction, UnreachableTarget, predict
     from predyn.optim.problem import SolverConfig
+    from predyn.optim.solve import load_solution, solution_bytes
 
     start = time.perf_counter()
     human = HumanModel(load_avatar(avatar))
     warm_start = None
     if warm is not None:
         # predict reads only the solution of its warm start.
-        warm_start = Prediction(
-            cast(Any, None), _solution_from_bytes(warm), cast(Any, None), {}, {}
-        )
+        warm_start = Prediction(cast(Any, None), load_solution(warm), cast(Any, None), {}, {})
     try:
         prediction = predict(
             task,
@@ -230,7 +208,7 @@ def solve_sample(
         "status": "solved",
         "reference": reference_bytes,
         "report": report,
-        "solution": _solution_bytes(prediction.solution),
+        "solution": solution_bytes(prediction.solution),
     }
 
 

@@ -13,6 +13,7 @@ from predyn.envs.tasks import AIM
 from predyn.optim.dynamics import N_BASE
 from predyn.optim.predict import UnreachableTarget, check_target, predict
 from predyn.optim.problem import PredictiveProblem, SolverConfig
+from predyn.optim.solve import constraint_violation, largest_violations, load_solution
 
 COARSE = {"n_nodes": 5, "n_control": 4, "max_iter": 1500}
 
@@ -52,6 +53,7 @@ def test_outputs_are_written(aim):
         "wrenches plot",
         "contact plot",
         "recording",
+        "solution",
     ):
         assert aim.paths[label].exists() and aim.paths[label].stat().st_size > 500, label
     report = json.loads(aim.paths["report"].read_text())
@@ -69,13 +71,43 @@ def test_outputs_are_written(aim):
         "solver_status",
         "iterations",
         "solve_seconds",
+        "largest_violations",
     ):
         assert key in report, key
+    assert max(report["largest_violations"].values(), default=0.0) <= aim.solution.max_violation
+    back = load_solution(aim.paths["solution"])
+    np.testing.assert_array_equal(back.x, aim.solution.x)
+    np.testing.assert_array_equal(back.lam_g, aim.solution.lam_g)
+    assert back.area_names == aim.solution.area_names and back.status == aim.solution.status
     ref = load_reference(aim.paths["reference"])
     assert ref.task == "aim" and ref.qpos.shape == (len(ref.times), 56)
     assert len(ref.times) > 100 * aim.problem.grid.duration  # 100 Hz and the nodes
     at = np.searchsorted(ref.times, aim.solution.times)
     np.testing.assert_allclose(ref.wrenches[at], aim.solution.wrenches, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_largest_violations_are_the_rows_a_perturbed_motion_breaks(aim):
+    """Each block's violation against every row checked one by one at a perturbed point."""
+    import casadi as ca
+
+    problem = aim.problem
+    x = aim.solution.x + np.random.default_rng(3).normal(0.0, 0.02, aim.solution.x.shape)
+    g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
+    row_violation = np.maximum(problem.lbg - g.ravel(), g.ravel() - problem.ubg).clip(0.0)
+    blocks = constraint_violation(problem, x)
+    assert len(blocks) == len({c.label for c in problem.constraints})  # every label kept
+    start = 0
+    for c in problem.constraints:
+        rows = row_violation[start : start + c.lb.shape[0]]
+        start += c.lb.shape[0]
+        assert blocks[c.label] >= float(np.max(rows, initial=0.0)) - 1e-12, c.label
+    assert start == g.size
+    worst = largest_violations(problem, x, count=3)
+    assert list(worst.values()) == sorted(worst.values(), reverse=True)
+    assert next(iter(worst.values())) == pytest.approx(float(row_violation.max()), abs=1e-12)
+    # The node-labelled dynamics rows break under the perturbation and are named as such.
+    assert any(label.startswith("base equilibrium, node") for label in blocks if blocks[label] > 0)
 
 
 @pytest.mark.slow
