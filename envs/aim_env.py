@@ -10,7 +10,8 @@ from predyn.envs.tasks.spec import TaskSpec
 
 MANUAL = """
     **Actuation.** PD position servos (``actuation="pd"``, default): one per joint, stiffness
-    ``kp = max|torque limit| / 0.3 rad``, damping ``kd = 0.1 s * kp``, force-limited to the
+    ``kp = max|torque limit| / pd_saturation_rad`` (0.3 rad by default: a servo reaches its
+    torque limit 0.3 rad off its target), damping ``kd = 0.1 s * kp``, force-limited to the
     model's asymmetric torque limits. Reasons: a policy that outputs posture targets keeps the
     avatar standing from the first update (with torque motors a random or zero action
     collapses it at once, which makes imitation learning of a 55-DOF body slow); MuJoCo's
@@ -130,9 +131,10 @@ MANUAL = """
     ``armor`` (pieces of configs/armor.yaml), ``stock_length_m``, ``rifle_model``, ``target``
     (a point or ``{"low": ..., "high": ...}``), ``reference`` (.npz), ``reference_init``
     (first or random), ``reward_scales``, ``control_frequency_hz`` (100), ``actuation``
-    (pd), ``reset_noise_rad``, ``hold_s`` (0.5), ``record_path`` (rerun ``.rrd`` per
-    episode: bodies, sight line, contact areas, contact forces drawn at their NCM points; the
-    margins go next to it in ``.margins.npz``), ``sight_observation`` (False),
+    (pd), ``pd_saturation_rad`` (0.3), ``reset_noise_rad``, ``hold_s`` (0.5), ``record_path``
+    (rerun ``.rrd`` per episode: bodies, sight line, contact areas, contact forces drawn at
+    their NCM points; the margins go next to it in ``.margins.npz``), ``sight_observation``
+    (False),
     ``render_mode`` (``rgb_array`` or ``human``).
 """
 

@@ -185,12 +185,18 @@ OPTIONS: dict[str, str] = {
     "reward_scales": f"mapping of term name to weight; terms: {', '.join(REWARD_TERMS)}",
     "control_frequency_hz": "a divisor of 500 Hz between 10 and 500 (e.g. 50, 100, 125, 250)",
     "actuation": f"one of {ACTUATIONS}",
+    "pd_saturation_rad": "PD servo stiffness as the angle error at which a servo reaches its "
+    "torque limit, rad (0.02..1; smaller is stiffer)",
     "reset_noise_rad": "noise on the initial joint angles, rad (>= 0)",
     "hold_s": "time the episode goes on after the task's duration, holding its end, s (0..10)",
     "record_path": "folder for rerun recordings of episodes",
     "sight_observation": "True to observe the target's direction in the rifle's sight frame",
 }
 """Keyword arguments the environments take (besides ``render_mode``), with what is allowed."""
+
+PD_SATURATION_RANGE_RAD = (0.02, 1.0)
+"""Servo stiffnesses accepted (``pd_saturation_rad``): a servo reaching its torque limit between
+about 1 and 57 degrees off its target."""
 
 ALLOWED_FREQUENCIES_HZ = tuple(
     500.0 / n for n in range(1, 51) if abs(500.0 / n - round(500.0 / n)) < 1e-9
@@ -343,6 +349,15 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
     actuation = options.get("actuation", "pd")
     if actuation not in ACTUATIONS:
         raise InvalidEnvOption(f"actuation: {actuation!r} is not allowed; use one of {ACTUATIONS}")
+    saturation = options.get("pd_saturation_rad", EnvConfig.pd_saturation_rad)
+    if (
+        not _is_number(saturation)
+        or not PD_SATURATION_RANGE_RAD[0] <= saturation <= PD_SATURATION_RANGE_RAD[1]
+    ):
+        low, high = PD_SATURATION_RANGE_RAD
+        raise InvalidEnvOption(
+            f"pd_saturation_rad: {saturation!r} is not allowed; use {low} <= value <= {high} rad"
+        )
     noise = options.get("reset_noise_rad", EnvConfig.reset_noise_rad)
     if not _is_number(noise) or not 0 <= noise < 1:
         raise InvalidEnvOption(f"reset_noise_rad: {noise!r} is not allowed; use 0 <= noise < 1 rad")
@@ -364,6 +379,7 @@ def make_env_config(task: TaskSpec, attachment: int = 1, **options: Any) -> EnvC
         reference_init=reference_init,
         control_frequency_hz=frequency,
         actuation=actuation,
+        pd_saturation_rad=float(saturation),
         reset_noise_rad=float(noise),
         hold_s=float(hold),
         record_path=None if record is None else str(record),

@@ -147,6 +147,9 @@ class TrainConfig:
     """Policy decisions per second (a divisor of 500 Hz)."""
     reset_noise_rad: float = 0.01
     """Uniform noise on the initial joint angles, rad."""
+    pd_saturation_rad: float = 0.3
+    """PD servo stiffness (the environments' ``pd_saturation_rad``): the angle error at which a
+    servo reaches its torque limit, rad; smaller is stiffer."""
     hold_s: float = HOLD_S
     """Time an episode goes on after the task's duration, holding the reference's end, s (the
     environments' ``hold_s``; evaluation runs the policy's episodes as long)."""

@@ -138,6 +138,7 @@ def env_common(config: TrainConfig) -> dict[str, Any]:
         "control_frequency_hz": config.control_frequency_hz,
         "reset_noise_rad": config.reset_noise_rad,
         "hold_s": config.hold_s,
+        "pd_saturation_rad": config.pd_saturation_rad,
     }
     if config.reward_scales is not None:
         common["reward_scales"] = dict(config.reward_scales)

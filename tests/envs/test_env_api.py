@@ -140,12 +140,36 @@ def test_options_reach_the_model():
         ({"reference": "/no/such/file.npz"}, "reference"),
         ({"hold_s": -0.5}, "hold_s"),
         ({"hold_s": True}, "hold_s"),
+        ({"pd_saturation_rad": 0.0}, "pd_saturation_rad"),
+        ({"pd_saturation_rad": 2.0}, "pd_saturation_rad"),
+        ({"pd_saturation_rad": "stiff"}, "pd_saturation_rad"),
         ({"render_mode": "ascii"}, "render_mode"),
     ],
 )
 def test_bad_option_names_itself(options, named):
     with pytest.raises(InvalidEnvOption, match=named):
         gym.make("predyn/Kneel-v0", **options)
+
+
+def test_stiffer_servos_hold_a_posture_closer_under_gravity():
+    """kp scales as 1 / pd_saturation_rad, and the sag of a held standing posture with it."""
+
+    def sag_deg(**options):
+        env = gym.make("predyn/Aim-v0", reset_noise_rad=0.0, **options)
+        env.reset(seed=0)
+        u = env.unwrapped
+        start = u.data.qpos[7:].copy()
+        hold = 2.0 * (start - u.target_lower) / (u.target_upper - u.target_lower) - 1.0
+        for _ in range(20):  # 0.2 s: before the standing avatar could tip over
+            env.step(hold.astype(np.float32))
+        return np.degrees(np.max(np.abs(u.data.qpos[7:] - start))), u
+
+    soft, u_soft = sag_deg()
+    stiff, u_stiff = sag_deg(pd_saturation_rad=0.1)
+    kp_soft, kp_stiff = u_soft.model.actuator_gainprm[:, 0], u_stiff.model.actuator_gainprm[:, 0]
+    np.testing.assert_allclose(kp_stiff, 3.0 * kp_soft)
+    np.testing.assert_allclose(u_stiff.model.actuator_biasprm[:, 2], -0.1 * kp_stiff)
+    assert 0.0 < stiff < 0.6 * soft, (soft, stiff)  # 0.66 against 1.60 deg when written
 
 
 def test_registered_time_limits():

@@ -35,6 +35,9 @@ def test_named_configs_load_and_override_defaults():
     assert load_train_config("kneel").include_unconverged
     assert env_common(load_train_config("kneel"))["hold_s"] == 0.5
     assert env_common(load_train_config("kneel", {"hold_s": 1.5}))["hold_s"] == 1.5
+    assert env_common(load_train_config("kneel"))["pd_saturation_rad"] == 0.3
+    stiff = load_train_config("kneel", {"pd_saturation_rad": 0.1})
+    assert env_common(stiff)["pd_saturation_rad"] == 0.1  # reaches the policy's env_options
     assert reference_init(load_train_config("kneel")) == "random"
     assert reference_init(load_train_config("kneel", {"reference_init_hold": True})) == (
         "random_with_hold"
