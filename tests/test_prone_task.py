@@ -33,7 +33,8 @@ def test_going_prone_parts_are_the_schedule_of_table_4_2_split_at_stage_d() -> N
     assert GOING_PRONE_1.duration_s + GOING_PRONE_2.duration_s == pytest.approx(PRONE.duration_s)
     for share in np.linspace(0.0, 1.0, 61):
         t = share * PRONE.duration_s
-        part, local = (GOING_PRONE_1, t) if t < 1.5 else (GOING_PRONE_2, t - 1.5)
+        first = GOING_PRONE_1.duration_s
+        part, local = (GOING_PRONE_1, t) if t < first else (GOING_PRONE_2, t - first)
         assert part.areas_at(local / part.duration_s) == PRONE.areas_at(share), share
     # Stage (d) ends the first problem (rifle butt down, static) and opens the second.
     assert "rifle_butt" in GOING_PRONE_1.areas_at(1.0)
@@ -407,7 +408,14 @@ def test_the_going_prone_reference_samples_each_part_on_its_own_spline(
     assert ref.task == "prone" and ref.area_names == joined.area_names
     assert np.all(np.diff(ref.times) > 0) and ref.times[-1] == pytest.approx(duration)
     assert np.diff(ref.times).max() <= 0.01 + 1e-9
-    assert len(ref.times) == 2 * int(round(100 * parts[0][0].grid.duration)) + 1
+    # 100 Hz over each part and every node besides, nothing else (the parts meet at one time).
+    offsets = np.cumsum([0.0] + [p.grid.duration for p, _ in parts[:-1]])
+    expected = np.concatenate(
+        [np.linspace(0.0, duration, int(round(100 * duration)) + 1)]
+        + [p.grid.times + o for (p, _), o in zip(parts, offsets, strict=True)]
+    )
+    expected = np.unique(np.round(expected, 9))
+    np.testing.assert_allclose(ref.times, expected, atol=1e-9)
     at = [int(np.argmin(np.abs(ref.times - t))) for t in joined.times]
     np.testing.assert_allclose(ref.times[at], joined.times, atol=1e-12)
     np.testing.assert_allclose(ref.qpos[at], joined.qpos, atol=1e-12)

@@ -7,7 +7,8 @@ only; (g) the knees and the left hand (wrist); (h) the knees, the left hand and 
 elbow. The seed's two subtasks have seven time grid points each (table 6.4), stage (d) closing
 the first and opening the second, so the motion has 13 grid points evenly spread over the
 duration; each stage holds from half a grid interval before its first point to half an
-interval after its last one. The seed's ``LeftWrist`` GRF point is the left palm area here.
+interval after its last one, but (a), which holds to grid point 1.5 instead of 0.5 (below).
+The seed's ``LeftWrist`` GRF point is the left palm area here.
 With the heels up the feet rest on their balls: the seed's GRF points ``LeftMiddle`` and
 ``RightMiddle`` with a support hull from the front of the sole (``MiddleOuter``) to the toe
 tips (figure 6.1 (b), (c)) are the toe areas here (ball of the foot to the toe tips); the
@@ -38,12 +39,21 @@ once the right elbow is up, so it lifts with the left hand (at 0.3) and lands ag
 With the elbow down until the hips land, or the hips down while it is static, IPOPT stopped
 at local infeasibilities (the right elbow's or the hips' no-slip rows off by 0.1-0.3 m).
 
-Assumed where the seed does not print it: the durations (3.0 s of going prone, the two
-subtasks of figure 6.1 at about 1.5 s each; 4.0 s of aiming while prone, in which the hips
+Assumed where the seed does not print it: the durations (5.0 s of going prone, the two
+subtasks of figure 6.1 at 2.5 s each; 4.0 s of aiming while prone, in which the hips
 travel half a metre forward and down), the hips on the ground from part 2 on (the prone
 firing position lies on the front of the pelvis), and the share of each part (0.4, 0.3, 0.3).
 The left hand stays down for the first 0.3: the motion starts at rest, and with the hips
 landing by the second node IPOPT stopped at a local infeasibility.
+
+Going prone was 3.0 s with the heels up from grid point 0.5, 0.125 s after the standing start
+at rest. Between the nodes that cannot be balanced: standing, the centre of mass is 0.13 m
+behind the toe areas (santos), and pushing on the heels, 0.06 m behind it, accelerates it
+forward at 0.6 m/s^2 at most, 5 mm in 0.125 s. With the base's equilibrium
+and the torque limits at the interval midpoints as well (``interval_points=1``), going prone 1
+then ended locally infeasible 0.014 from the constraints (the toes' ground rows where the
+heels lift), the left knee at its torque limit; 2.5 s a part with the feet flat to grid point
+1.5 (heels up at 0.625 s, knees down at 1.46 s) brought that to 1.5e-4.
 """
 
 import math
@@ -89,10 +99,10 @@ PRONE_COLLISIONS = (
 PRONE = TaskSpec(
     name="prone",
     description="Go prone from standing: kneel on both knees, hand and elbow down (table 4.2).",
-    duration_s=3.0,
+    duration_s=5.0,
     phases=(
-        ContactPhase(_share(0), _share(0.5), _FEET_FLAT, "(a) both feet"),
-        ContactPhase(_share(0.5), _share(3.5), _FEET_HEELS_UP, "(b) heels up"),
+        ContactPhase(_share(0), _share(1.5), _FEET_FLAT, "(a) both feet"),
+        ContactPhase(_share(1.5), _share(3.5), _FEET_HEELS_UP, "(b) heels up"),
         ContactPhase(_share(3.5), _share(5.5), (*_FEET_HEELS_UP, *_KNEES), "(c) knees down"),
         ContactPhase(
             _share(5.5),
