@@ -23,60 +23,52 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from predyn.envs.reference import load_reference
+from predyn.envs.env_config import EnvConfig
+from predyn.rl.config import load_train_config
 from predyn.rl.dataset import load_dataset
+from predyn.rl.evaluate import end_reason
 from predyn.rl.scenarios import make_scenario_env, reference_actions, scenario_from_reference
-
-CONTROL_FREQUENCY_HZ = 50.0
-"""The training configs' control frequency."""
-
-
-def _end(env, terminated: bool) -> str:
-    """How an episode ended: the worst tracked point and how far off it was."""
-    errors = env.tracking_errors()
-    worst = max(errors, key=errors.get)
-    if not terminated:
-        return f"held ({worst} {errors[worst]:.2f} m off)"
-    return f"lost: {worst} {errors[worst]:.2f} m off" if errors[worst] > 0.5 else "ended"
 
 
 def play(task: str, reference: str, saturation: float, hold_s: float, seed: int | None):
-    """One episode: ``seed`` None plays the motion, else the hold of the last frame."""
-    noise = 0.0 if not seed else 0.01
+    """One episode at the task's training frequency: ``seed`` None plays the motion, else the
+    hold of the last frame (noise-free for seed 0)."""
+    frequency = load_train_config(task).control_frequency_hz
+    noise = EnvConfig.reset_noise_rad if seed else 0.0
     slot = make_scenario_env(
         task,
         scenario_from_reference(reference, Path(reference).parent.name),
         False,
         "first",
-        control_frequency_hz=CONTROL_FREQUENCY_HZ,
+        control_frequency_hz=frequency,
         reset_noise_rad=noise,
         hold_s=hold_s,
         pd_saturation_rad=saturation,
     )
-    env = slot.unwrapped
-    assert slot.table is not None
-    actions = reference_actions(env, slot.table)  # (steps, 49)
+    env, table = slot.unwrapped, slot.table
+    assert table is not None
+    actions = reference_actions(env, table)  # (steps, 49)
     slot.env.reset(seed=seed or 0)
-    start, steps = 0, len(actions)
-    if seed is not None:
-        last = load_reference(reference).qpos[-1]
+    steps = len(actions)
+    if seed is not None:  # the last frame at rest, the episode's clock at the task's end
         rng = np.random.default_rng(seed)
-        env.data.qpos[:] = last
+        env.data.qpos[:] = table.reference.qpos[-1]
         env.data.qpos[7:] += rng.uniform(-noise, noise, env.model.nq - 7)
         env.data.qvel[:] = 0.0
-        start = int(round(env.task.duration_s * CONTROL_FREQUENCY_HZ))
-        env.step_count, env.time_s = start, start / CONTROL_FREQUENCY_HZ
+        env.step_count = int(round(env.task.duration_s * frequency))
+        env.time_s = env.step_count / frequency
         mujoco.mj_forward(env.model, env.data)
-        steps = int(round(hold_s * CONTROL_FREQUENCY_HZ))
-    terminated, played = False, 0
-    while played < steps and not terminated:
+        steps = int(round(hold_s * frequency))
+    terminated = truncated = False
+    played, info = 0, {}
+    while played < steps and not (terminated or truncated):
         action = actions[min(env.step_count, len(actions) - 1)]
-        _, _, terminated, truncated, _ = slot.env.step(action)
+        _, _, terminated, truncated, info = slot.env.step(action)
         played += 1
-        if truncated:
-            break
-    seconds = played / CONTROL_FREQUENCY_HZ
-    return seconds, _end(env, terminated)
+    if terminated:
+        return played / frequency, end_reason(env, info)
+    name, distance = max(env.tracking_errors().items(), key=lambda item: item[1])
+    return played / frequency, f"held ({name} {distance:.2f} m off)"
 
 
 def main() -> None:

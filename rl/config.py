@@ -19,7 +19,12 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-from predyn.envs.env_config import DEFAULT_CONTROL_FREQUENCY_HZ, HOLD_S, REWARD_TERMS
+from predyn.envs.env_config import (
+    DEFAULT_CONTROL_FREQUENCY_HZ,
+    HOLD_S,
+    REWARD_TERMS,
+    EnvConfig,
+)
 from predyn.envs.tasks import TASKS
 
 TRAIN_CONFIG_FOLDER = "train"
@@ -145,9 +150,9 @@ class TrainConfig:
     references the avatar is each reference's."""
     control_frequency_hz: float = DEFAULT_CONTROL_FREQUENCY_HZ
     """Policy decisions per second (a divisor of 500 Hz)."""
-    reset_noise_rad: float = 0.01
+    reset_noise_rad: float = EnvConfig.reset_noise_rad
     """Uniform noise on the initial joint angles, rad."""
-    pd_saturation_rad: float = 0.3
+    pd_saturation_rad: float = EnvConfig.pd_saturation_rad
     """PD servo stiffness (the environments' ``pd_saturation_rad``): the angle error at which a
     servo reaches its torque limit, rad; smaller is stiffer."""
     hold_s: float = HOLD_S
@@ -284,8 +289,10 @@ def _check(config: TrainConfig) -> TrainConfig:
         raise InvalidTrainConfig(f"task: {config.task!r} is not allowed; tasks: {', '.join(TASKS)}")
     if (config.target_low is None) != (config.target_high is None):
         raise InvalidTrainConfig("target_low, target_high: give both corners of the box or none")
-    if config.target_low is not None and config.target_high is not None and any(
-        lo > hi for lo, hi in zip(config.target_low, config.target_high, strict=True)
+    if (
+        config.target_low is not None
+        and config.target_high is not None
+        and any(lo > hi for lo, hi in zip(config.target_low, config.target_high, strict=True))
     ):
         raise InvalidTrainConfig(
             f"target_low: {config.target_low} must not exceed target_high {config.target_high}"
