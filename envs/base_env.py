@@ -619,11 +619,11 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         frames = d.site_xmat[sites].tolist()  # row-major 3 x 3: frame[:, 0] is (0, 3, 6)
         positions = d.site_xpos[sites].tolist()
         for i, frame, (cx, cy, cz) in zip(on.tolist(), frames, positions, strict=True):
-            ax, ay = frame[0], frame[3]
-            if ax * ax + ay * ay < 1e-6:
-                ax, ay = frame[1], frame[4]
+            # The heading of the site's twist about the vertical (contact_areas.level_axis),
+            # the solver's frame of the area's wrench (optim.dynamics.level_frame).
+            ax, ay = frame[0] + frame[4], frame[3] - frame[1]
             norm = math.sqrt(ax * ax + ay * ay)
-            ax, ay = ax / norm, ay / norm
+            ax, ay = (ax / norm, ay / norm) if norm > 1e-9 else (1.0, 0.0)
             fixed = self._fixed_areas.get(i)
             if fixed is not None:
                 ox, oy, oz, e1x, e1y = fixed[1]  # the area's centre and heading, as floats

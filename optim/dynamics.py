@@ -39,6 +39,27 @@ def _quat_to_rot(quat: NDArray[np.float64]) -> NDArray[np.float64]:
     return rot.reshape(3, 3)
 
 
+LEVEL_FRAME_EPS = 1e-12
+"""Added under the square root of :func:`level_frame`: keeps its derivatives finite where a
+site's normal points straight down (an area in the air, whose wrench is zero)."""
+
+
+def level_frame(rot: Any) -> Any:
+    """World rotation of the level frame of a site whose world rotation is ``rot``.
+
+    Its third axis is world up and its heading the site's twist about the vertical (the
+    rotation about the vertical closest to ``rot``): the frame of a rounded contact area on
+    flat ground (knee, elbow, hip, palm, rifle butt), whose wrench meets the ground's friction
+    cone and support rectangle there, however the body part is tilted. It is defined unless
+    the site's normal points straight down; the same frame as
+    :func:`predyn.envs.human.contact_areas.level_rotation`, in CasADi.
+    """
+    x, y = rot[0, 0] + rot[1, 1], rot[1, 0] - rot[0, 1]
+    norm = ca.sqrt(x * x + y * y + LEVEL_FRAME_EPS)
+    c, s = x / norm, y / norm
+    return ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
+
+
 def _axis_rotation(axis: NDArray[np.float64], angle: Any) -> Any:
     """Rotation matrix about a unit ``axis`` by a symbolic ``angle`` (Rodrigues)."""
     k = ca.DM(axis)
@@ -232,18 +253,24 @@ class SymbolicDynamics:
         area_sites: tuple[str, ...],
         sites: tuple[str, ...],
         points: tuple[tuple[str, tuple[float, float, float]], ...] = (),
+        level: tuple[bool, ...] = (),
     ) -> ca.Function:
         """Torques, site poses and body points at one time node, from one kinematic pass.
 
         ``(q, qd, qdd, local (6, n_areas)) -> (tau (nv,), pos (3, n_sites), rot (9, n_sites),
-        points (3, n_points))``: ``local`` holds the contact wrench of each area site in the
-        site's frame about its origin; ``rot`` holds each site's world rotation, column-major;
-        ``points`` are ``(body, position in the body frame)`` pairs, returned in the world.
+        points (3, n_points))``: ``local`` holds the contact wrench of each area site about its
+        origin, in the site's frame, or in its :func:`level_frame` where ``level`` says so (one
+        flag per area site; none: all in the site's frame); ``rot`` holds each site's world
+        rotation, column-major; ``points`` are ``(body, position in the body frame)`` pairs,
+        returned in the world.
         """
         model = self._model
         q, qd, qdd = (ca.SX.sym(n, self.nv) for n in ("q", "qd", "qdd"))
         local = ca.SX.sym("local", 6, max(1, len(area_sites)))
         bodies = [int(model.site_bodyid[model.site(s).id]) for s in area_sites]
+        if level and len(level) != len(area_sites):
+            raise ValueError(f"{len(level)} level flags for {len(area_sites)} area sites")
+        levelled = level or (False,) * len(area_sites)
         poses: dict[str, tuple[Any, Any]] = {}
 
         def external(world: list[tuple[Any, Any]]) -> tuple[Any, Any]:
@@ -252,6 +279,7 @@ class SymbolicDynamics:
             wrenches, points = [], []
             for slot, s in enumerate(area_sites):
                 pos, rot = poses[s]
+                rot = level_frame(rot) if levelled[slot] else rot
                 wrenches.append(ca.vertcat(rot @ local[:3, slot], rot @ local[3:, slot]))
                 points.append(pos)
             if not area_sites:

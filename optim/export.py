@@ -22,6 +22,7 @@ from predyn.envs.contact import (
     zmp_partition,
 )
 from predyn.envs.contact import zmp as zmp_point
+from predyn.envs.human.contact_areas import level_axis, level_rotation
 from predyn.envs.reference import MARGIN_NAMES, Reference, describe
 from predyn.optim.dynamics import euler_rate_matrix, euler_rate_matrix_dot, qpos_from_coordinates
 from predyn.optim.problem import ZMP_DISTANCE_EPS_M, PredictiveProblem, corner_offsets
@@ -49,6 +50,9 @@ def world_areas(
 ) -> list[ContactArea]:
     """Every contact area of the task placed where the body puts it at ``qpos``.
 
+    A flat area in its site's frame, a rounded one level (``problem.level_areas``): the frames
+    of the solver's wrenches.
+
     ``data`` is reused (and left with the kinematics of ``qpos``) when given.
     """
     model = problem.human.mj_model
@@ -56,15 +60,16 @@ def world_areas(
     data.qpos[:] = qpos
     mujoco.mj_kinematics(model, data)
     areas = []
-    for area in problem.body_areas:
+    for area, level in zip(problem.body_areas, problem.level_areas, strict=True):
         site = data.site(f"{area.name}_area")
         rot = site.xmat.reshape(3, 3)
+        normal, axis = ((0.0, 0.0, 1.0), level_axis(rot)) if level else (rot[:, 2], rot[:, 0])
         areas.append(
             ContactArea.rectangle(
                 center=tuple(site.xpos),
                 size=area.size,
-                normal=tuple(rot[:, 2]),
-                axis=tuple(rot[:, 0]),
+                normal=tuple(normal),
+                axis=tuple(axis),
                 mu=problem.config.mu,
                 name=area.name,
             )
@@ -209,7 +214,8 @@ def dense_motion(
     is its B-spline, which a line through the nodes misses by many degrees in a quick motion
     (kneeling: 26 deg at worst). Here the coordinates, their rates and accelerations are the
     spline's at each sample; each area's contact wrench (in its frame) is interpolated
-    linearly between the nodes around the sample, and the torques are the problem's own
+    linearly between the nodes around the sample (and turned into the world from the frame
+    the solver has it in: a rounded area's level frame), and the torques are the problem's own
     dynamics with both, so the base residual, zero at the nodes, need not be zero between
     them (it is at the solver's :attr:`~predyn.optim.problem.SolverConfig.interval_points`).
     Between two nodes an area is down, and carries a wrench, where it is down at both
@@ -252,6 +258,7 @@ def dense_motion(
         rot = np.asarray(rot)
         for a in range(n_areas):
             r_a = rot[:, a].reshape(3, 3, order="F")
+            r_a = level_rotation(r_a) if problem.level_areas[a] else r_a
             world[i, a] = np.concatenate([r_a @ w[:3, a], r_a @ w[3:, a]])
     left, right = figures.margins[k], figures.margins[k + 1]
     both = np.isfinite(left) & np.isfinite(right)

@@ -54,6 +54,7 @@ from predyn.optim.dynamics import (
     SymbolicDynamics,
     base_rotation,
     coordinates_from_qpos,
+    level_frame,
     qpos_from_coordinates,
 )
 
@@ -253,6 +254,10 @@ class PredictiveProblem:
         by_name = {a.name: a for a in body_contact_areas(plan, self.human.rifle)}
         self.area_names = task.all_areas()
         self.body_areas: list[BodyContactArea] = [by_name[n] for n in self.area_names]
+        self.level_areas = tuple(not _is_flat(n) for n in self.area_names)
+        """Which areas' wrenches are in their site's :func:`level_frame` (the rounded ones:
+        they touch the level ground tilted, within ``ROUNDED_CONTACT_CONE_DEG``); a flat area
+        lies flat on the ground, its site's frame level there."""
         # One model per rifle attachment the task uses (seed table 6.8); the same joints, the
         # rifle's mass on the holding hand. The problem's ``human`` is the last node's.
         given = self.human.rifle.attachment
@@ -354,11 +359,14 @@ class PredictiveProblem:
             else CollisionPairs((), ())
         )
         points = self.collisions.body_points()
-        node_fns = {a: d.node_function(area_sites, regular, points) for a, d in self.dyns.items()}
+        level = self.level_areas
+        node_fns = {
+            a: d.node_function(area_sites, regular, points, level) for a, d in self.dyns.items()
+        }
         self.node_fns = node_fns
         """The dynamics at one time, by rifle attachment: ``(q, qd, qdd, local wrenches) ->
         (tau, site positions, site rotations, body points)``, the contact areas' sites first."""
-        final_fn = self.dyn.node_function(area_sites, final, points)
+        final_fn = self.dyn.node_function(area_sites, final, points, level)
         self.poses: list[dict[str, tuple[Any, Any]]] = []
         node_wrenches: list[list[Any]] = []
         for k in range(n_nodes):
@@ -384,7 +392,8 @@ class PredictiveProblem:
             )
             w_world = []
             for a, _area in enumerate(self.body_areas):
-                p_a, r_a = self.poses[k][area_sites[a]]
+                r_a = self.poses[k][area_sites[a]][1]
+                r_a = level_frame(r_a) if level[a] else r_a
                 w_world.append(ca.vertcat(r_a @ local[:3, a], r_a @ local[3:, a]))
                 if self.active[k, a] and cfg.contact == "ncm":
                     ncm_rows.append(ca.DM(g_local[a]) @ wrench[6 * a : 6 * a + 6, k])

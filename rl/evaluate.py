@@ -19,7 +19,8 @@ min_ncm_margin_m            smallest signed distance of an NCM point inside its 
 infeasible_contact_share    share of frames (policy: control steps; solver: the reference's
                             samples, nodes and 100 Hz between them) whose contact wrenches
                             break NCM, friction or torsion on those horizontal rectangles
-                            (policy: no feasible re-partition)
+                            by more than 1e-6 of the larger of the wrench and the body
+                            weight (policy: no feasible re-partition)
 fell                        1 when the episode ended early (fall, lost tracking, divergence)
 joint_error_deg             mean over steps of the RMS joint-angle error against the
                             reference, deg (solver: 0)
@@ -68,6 +69,7 @@ from predyn.envs.base_env import GROUND_MU, PredynEnv  # noqa: E402
 from predyn.envs.contact import ContactArea, carries_load  # noqa: E402
 from predyn.envs.contact.ncm import linear_constraints_satisfied, ncm_constraint  # noqa: E402
 from predyn.envs.env_config import EnvConfig  # noqa: E402
+from predyn.envs.human.contact_areas import level_axis  # noqa: E402
 from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
 from predyn.envs.recording import record_motion  # noqa: E402
 from predyn.envs.reference import Reference, load_reference  # noqa: E402
@@ -113,7 +115,9 @@ PLOTTED_JOINTS = (
     "right_knee_flexion",
 )
 NCM_TOLERANCE = 1e-6
-"""Relative tolerance of the solver's contact rows when counting infeasible nodes."""
+"""Tolerance of the solver's contact rows when counting infeasible samples, relative to the
+larger of the wrench and the body weight (the solver's ``constraint_tol`` on rows scaled by
+the body weight)."""
 STARTS = ("reference", "task")
 
 
@@ -146,18 +150,12 @@ def _areas_at(env: PredynEnv, data: mujoco.MjData) -> list[ContactArea]:
     """Every task area as a horizontal rectangle at its site (as the environment builds them)."""
     areas = []
     for i, site in enumerate(env.area_sites):
-        frame = data.site_xmat[site].reshape(3, 3)
-        axis = frame[:, 0].copy()
-        axis[2] = 0.0
-        if axis @ axis < 1e-6:
-            axis = frame[:, 1].copy()
-            axis[2] = 0.0
         areas.append(
             ContactArea.rectangle(
                 data.site_xpos[site].copy(),
                 env.area_sizes[i],
                 (0.0, 0.0, 1.0),
-                axis / np.linalg.norm(axis),
+                level_axis(data.site_xmat[site].reshape(3, 3)),
                 GROUND_MU,
                 name=env.area_names[i],
             )
@@ -220,7 +218,9 @@ def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
         mujoco.mj_kinematics(env.model, data)
         areas = _areas_at(env, data)
         for i in np.flatnonzero(active[k]):
-            if not linear_constraints_satisfied(areas[i], wrenches[k, i], NCM_TOLERANCE):
+            if not linear_constraints_satisfied(
+                areas[i], wrenches[k, i], NCM_TOLERANCE, env.body_weight_n
+            ):
                 feasible[k] = False
     return Motion(reference.times, reference.qpos, reference.tau[:, 6:], wrenches, active, feasible)
 

@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from predyn.envs.human.contact_areas import level_rotation
 from predyn.envs.human.model import HumanModel
 from predyn.envs.human.rifle import Rifle
 from predyn.optim.dynamics import (
@@ -14,6 +15,7 @@ from predyn.optim.dynamics import (
     coordinates_from_qpos,
     euler_rate_matrix,
     euler_rate_matrix_dot,
+    level_frame,
     qpos_from_coordinates,
 )
 
@@ -277,6 +279,41 @@ def test_node_function_matches_separate_functions(setup):
         p, r = (np.asarray(v) for v in dyn.site_function(site)(q))
         np.testing.assert_allclose(pos[:, slot], p.ravel(), atol=1e-12)
         np.testing.assert_allclose(rot[:, slot].reshape(3, 3, order="F"), r, atol=1e-12)
+
+
+def test_level_frames_apply_the_same_world_wrench(setup):
+    """A wrench given in a site's level frame moves the body as the same world wrench given in
+    the site's own frame; the level frame is the rotation about the vertical closest to the
+    site's (found by brute force over headings), as the numpy construction has it."""
+    human, dyn = setup
+    rng = np.random.default_rng(8)
+    q, qd, qdd = _random(rng, human.mj_model, dyn.nv)
+    areas = ("right_sole_area", "left_toe_area")
+    level = dyn.node_function(areas, (), level=(False, True))
+    own = dyn.node_function(areas, ())
+    local = rng.normal(size=(6, 2)) * 50
+    r = np.asarray(dyn.site_function("left_toe_area")(q)[1])
+    frame = np.asarray(level_frame(ca.DM(r)))
+    np.testing.assert_allclose(frame.T @ frame, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(frame[:, 2], [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(frame, level_rotation(r), atol=1e-12)
+    headings = np.linspace(-np.pi, np.pi, 20001)
+    c, s = np.cos(headings), np.sin(headings)
+    turns = np.zeros((len(headings), 3, 3))
+    turns[:, 0, 0], turns[:, 0, 1], turns[:, 1, 0], turns[:, 1, 1] = c, -s, s, c
+    turns[:, 2, 2] = 1.0
+    distance = np.linalg.norm(turns - r, axis=(1, 2))  # Frobenius, to each turn about z
+    best = headings[np.argmin(distance)]
+    assert np.arctan2(frame[1, 0], frame[0, 0]) == pytest.approx(best, abs=1e-3)
+    in_site = local.copy()
+    in_site[:3, 1], in_site[3:, 1] = r.T @ frame @ local[:3, 1], r.T @ frame @ local[3:, 1]
+    tau_level = np.asarray(level(q, qd, qdd, local)[0]).ravel()
+    tau_own = np.asarray(own(q, qd, qdd, in_site)[0]).ravel()
+    np.testing.assert_allclose(tau_level, tau_own, atol=1e-9)
+    # A tilted site: the level frame differs from its own, so the test above is not vacuous.
+    assert np.degrees(np.arccos(np.clip(r[2, 2], -1.0, 1.0))) > 1.0
+    with pytest.raises(ValueError, match="1 level flags for 2 area sites"):
+        dyn.node_function(areas, (), level=(True,))
 
 
 def test_euler_rate_matrix_dot_against_finite_differences():

@@ -222,12 +222,16 @@ def torsion_constraint(area: ContactArea, wrench: np.ndarray, tol: float = 1e-9)
     return TorsionCheck(bool(ok), bool(linear), m3_prime, radius)
 
 
-def linear_constraints_satisfied(area: ContactArea, wrench: np.ndarray, tol: float = 1e-7) -> bool:
+def linear_constraints_satisfied(
+    area: ContactArea, wrench: np.ndarray, tol: float = 1e-7, floor: float = 1.0
+) -> bool:
     """Whether the area's linear constraints ``G w_local >= -tol scale`` hold.
 
     Rows: eq. 7.7.16, the friction pyramid and eq. 7.8.8; ``scale`` is the largest local
-    wrench component (at least 1).
+    wrench component, at least ``floor`` (N; the body weight judges a solver's wrenches, which
+    meet their rows to a tolerance relative to it, so an area that carries nothing is not
+    failed for the solver's rounding).
     """
     local = area.to_local(wrench)
-    scale = max(1.0, float(np.max(np.abs(local))))
+    scale = max(floor, float(np.max(np.abs(local))))
     return bool(np.all(area.constraint_matrix @ local >= -tol * scale))

@@ -15,6 +15,7 @@ exist as sites of the model, named in snake case (``RightToeOuter`` is ``right_t
 
 from __future__ import annotations
 
+import math
 import re
 from typing import NamedTuple
 
@@ -57,6 +58,29 @@ starting there (:mod:`~predyn.envs.human.mjcf`)."""
 ROUNDED_CONTACT_CONE_DEG = 35.0
 """How far from vertical the normal of a rounded contact area (knee, elbow, hip, rifle butt)
 may tilt while it is on the ground."""
+
+
+def level_axis(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit heading of a site on level ground: the first axis of its twist about the vertical.
+
+    The twist is the rotation about the vertical closest to ``rotation``, angle
+    ``atan2(R10 - R01, R00 + R11)``; ``(R00 + R11, R10 - R01)`` has length ``1 + R22``, so it is
+    defined unless the site's normal points straight down (then +x). A rounded contact area on
+    flat ground takes this heading and world up as its frame, however the body part is tilted:
+    the ground's friction cone and the support rectangle are level. For a site lying flat it
+    is the site's own first axis.
+    """
+    x, y = rotation[0, 0] + rotation[1, 1], rotation[1, 0] - rotation[0, 1]
+    norm = math.hypot(x, y)
+    if norm < 1e-9:
+        return np.array([1.0, 0.0, 0.0])
+    return np.array([x / norm, y / norm, 0.0])
+
+
+def level_rotation(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
+    """World rotation of the level frame: :func:`level_axis`, world up and their cross."""
+    x = level_axis(rotation)
+    return np.column_stack([x, (-x[1], x[0], 0.0), (0.0, 0.0, 1.0)])
 
 
 class BodyContactArea(NamedTuple):
