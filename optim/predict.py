@@ -34,6 +34,7 @@ from predyn.optim.solve import (
     SolverProcess,
     build_solver,
     join_solutions,
+    load_solution,
     solve,
     solver_key,
 )
@@ -44,6 +45,52 @@ MAX_TARGET_DISTANCE_M = 1000.0
 
 class UnreachableTarget(ValueError):
     """The target cannot be aimed at from this task (too close, below ground, too far)."""
+
+
+class InvalidGuess(ValueError):
+    """An earlier solve given as the start does not fit the problem; the message says why."""
+
+
+def load_guesses(
+    task_name: str, directory: str | Path, n_parts: int | None = None
+) -> list[Solution]:
+    """The ``solution.npz`` files of an earlier solve of ``task_name`` in ``directory``.
+
+    A task of one problem: ``directory/solution.npz``. A chained task (``prone``): each part's
+    folder in order (``directory/going_prone_1/solution.npz``, ...), up to ``n_parts`` or the
+    first part that is missing (the later parts then start from inverse-kinematics postures).
+    Raises :class:`InvalidGuess` when there is none.
+    """
+    root = Path(directory)
+    if task_name not in CHAINS:
+        files = [root / "solution.npz"]
+    else:
+        files = []
+        for part in CHAINS[task_name][:n_parts]:
+            path = root / part.name / "solution.npz"
+            if not path.is_file():
+                break
+            files.append(path)
+    if not files or not files[0].is_file():
+        where = files[0] if files else root / CHAINS[task_name][0].name / "solution.npz"
+        raise InvalidGuess(f"no earlier solve to start from: {where} does not exist")
+    return [load_solution(path) for path in files]
+
+
+def guess_vector(problem: PredictiveProblem, guess: Solution, label: str) -> NDArray[np.float64]:
+    """``guess``'s decision vector as the start of ``problem``.
+
+    It must be a solve of the same task on the same grid with the same contact model (its other
+    options, such as the interval points, may differ); else :class:`InvalidGuess`.
+    """
+    names = tuple(problem.area_names)
+    if guess.x.shape != problem.lbx.shape or tuple(guess.area_names) != names:
+        raise InvalidGuess(
+            f"{label} does not fit {problem.task.name}: {guess.x.shape[0]} variables, contact "
+            f"areas {list(guess.area_names)}; this problem has {problem.lbx.shape[0]} variables "
+            f"and areas {list(names)} (solve it on the same grid with the same contact model)"
+        )
+    return np.asarray(guess.x, dtype=float)
 
 
 class Prediction(NamedTuple):
@@ -114,11 +161,16 @@ def predict(
     solvers: MutableMapping[tuple[str, ...], Any] | None = None,
     build_ahead: bool = True,
     n_parts: int | None = None,
+    guesses: Sequence[Solution] = (),
 ) -> Prediction:
     """Solve ``task_name`` for ``human`` aiming at ``target``; write outputs into ``out``.
 
     With ``warm``, the solve starts from that prediction's solution and multipliers (a
-    neighbouring target, say) instead of an inverse-kinematics guess.
+    neighbouring target, say) instead of an inverse-kinematics guess. With ``guesses``
+    (:func:`load_guesses`: an earlier solve, one solution per part of a chain), it starts from
+    their motions and wrenches alone, without multipliers: an earlier solve of the same task
+    and grid under other options (the nodes-only solve as the start of one with interval
+    points, say).
 
     ``solvers`` keeps built IPOPT solvers (:func:`solver_key`) from one call to the next:
     the target is a parameter of the solver, so the one built for a task, avatar, rifle,
@@ -141,6 +193,7 @@ def predict(
             out,
             progress,
             n_parts=n_parts,
+            guesses=guesses,
             build_ahead=build_ahead,
         )
     if n_parts is not None:
@@ -159,7 +212,10 @@ def predict(
         f"  {problem.x.shape[0]} variables, {problem.g.shape[0]} constraints, "
         f"{problem.grid.n_nodes} nodes ({time.perf_counter() - start:.1f} s)"
     )
-    if warm is not None and warm.solution.x.shape == problem.lbx.shape:
+    if guesses:
+        x0, warm_solution = guess_vector(problem, guesses[0], "the guess"), None
+        progress("  start: the earlier solve's motion and wrenches")
+    elif warm is not None and warm.solution.x.shape == problem.lbx.shape:
         x0, warm_solution = warm.solution.x, warm.solution
         progress("  warm start from the previous solution")
     else:
@@ -261,15 +317,17 @@ def predict_chain(
     out: Path | None = None,
     progress: Callable[[str], object] = lambda _: None,
     n_parts: int | None = None,
-    guesses: Sequence[tuple[PredictiveProblem, Solution]] = (),
+    guesses: Sequence[Solution | tuple[PredictiveProblem, Solution]] = (),
     build_ahead: bool = True,
 ) -> Prediction:
     """Solve the parts of a chained task in order (``prone``: stand, go prone, aim prone).
 
     ``n_parts`` solves only the first so many parts (``prone``: 2 is going prone alone); a
     number outside 1 to the chain's length raises :class:`InvalidTask`.
-    ``guesses`` (solved parts of the same chain, e.g. with the other contact model) start the
-    parts they cover from their motions instead of inverse-kinematics postures.
+    ``guesses`` (solved parts of the same chain) start the parts they cover from their motions
+    instead of inverse-kinematics postures: each a solution of this part's problem layout
+    (:func:`load_guesses`, :func:`guess_vector`), or a problem and its solution (with the
+    other contact model, say).
 
     Each part after the first starts at rest in the posture where the last one ended, so
     position, velocity and acceleration are continuous where they meet (seed sec. 6.4: the
@@ -332,7 +390,7 @@ def _solve_parts(
     config: SolverConfig,
     out: Path | None,
     progress: Callable[[str], object],
-    guesses: Sequence[tuple[PredictiveProblem, Solution]],
+    guesses: Sequence[Solution | tuple[PredictiveProblem, Solution]],
     build_ahead: bool,
 ) -> list[Prediction]:
     """The parts of a chain solved in order (:func:`predict_chain`), up to the first failure.
@@ -353,8 +411,12 @@ def _solve_parts(
             )
             # The inverse-kinematics end posture keeps the feet where the standing start has them
             # (they stay down from the start); a freely solved final posture would move them.
-            if i < len(guesses):
-                other, other_solution = guesses[i]
+            guess = guesses[i] if i < len(guesses) else None
+            if isinstance(guess, Solution):
+                x0 = guess_vector(problem, guess, f"the guess of {task.name}")
+                progress("  start: the earlier solve's motion and wrenches")
+            elif guess is not None:
+                other, other_solution = guess
                 x0 = problem.pack(*other.unpack(other_solution.x))
                 if problem.config.contact == "zmp" and other.config.contact != "zmp":
                     # Its motion with the ZMP method's wrenches: a point of the ZMP rows.

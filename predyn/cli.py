@@ -181,10 +181,15 @@ def _azimuth(value: str) -> float | None:
 def _cmd_solve(args: argparse.Namespace) -> int:
     from predyn.envs.human.model import HumanModel
     from predyn.envs.tasks import InvalidTask
-    from predyn.optim.predict import UnreachableTarget, predict
+    from predyn.optim.predict import InvalidGuess, UnreachableTarget, load_guesses, predict
     from predyn.optim.problem import SolverConfig
     from predyn.optim.report import SUMMARY_KEYS
 
+    try:
+        guesses = [] if args.guess is None else load_guesses(args.task, args.guess, args.parts)
+    except InvalidGuess as err:
+        print(f"predyn solve: error: --guess: {err}", file=sys.stderr)
+        return 2
     avatar, rifle = _avatar_and_rifle(args)
     config = SolverConfig(
         contact=args.contact,
@@ -208,8 +213,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
             progress=print,
             build_ahead=args.build_ahead,
             n_parts=args.parts,
+            guesses=guesses,
         )
-    except (UnreachableTarget, InvalidTask) as err:
+    except (UnreachableTarget, InvalidTask, InvalidGuess) as err:
         print(f"predyn solve: error: {err}", file=sys.stderr)
         return 2
     report = result.report
@@ -362,6 +368,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="prone: solve only the first N of its three parts (2: going prone, which is the "
         "reference of predyn/Prone-v0, without the aim while prone)",
+    )
+    p.add_argument(
+        "--guess",
+        metavar="DIR",
+        help="start from an earlier solve's motion and wrenches: the solution.npz in DIR "
+        "(prone: in its part folders) of the same task, grid and contact model, solved under "
+        "other options (e.g. without --interval-points, which converges faster and is a good "
+        "start for a solve with them); default: inverse-kinematics postures",
     )
     _add_avatar_arguments(p)
     p.add_argument("--out", default="results/solve", help="output folder")

@@ -11,7 +11,13 @@ from predyn.envs.human.model import HumanModel
 from predyn.envs.reference import load_reference
 from predyn.envs.tasks import AIM
 from predyn.optim.dynamics import N_BASE
-from predyn.optim.predict import UnreachableTarget, check_target, predict
+from predyn.optim.predict import (
+    InvalidGuess,
+    UnreachableTarget,
+    check_target,
+    load_guesses,
+    predict,
+)
 from predyn.optim.problem import PredictiveProblem, SolverConfig
 from predyn.optim.solve import constraint_violation, largest_violations, load_solution
 
@@ -117,6 +123,28 @@ def test_warm_start_from_a_neighbouring_target(human, aim):
     assert warm.solution.success
     assert warm.solution.iterations < aim.solution.iterations
     assert warm.report["aim_error_deg"] < 0.05
+
+
+@pytest.mark.slow
+def test_an_earlier_solve_starts_one_with_other_options(human, aim, tmp_path):
+    """``predyn solve --guess``: the nodes-only solve's files start one with interval points,
+    which then needs fewer iterations than from the inverse-kinematics guess."""
+    config = SolverConfig(**COARSE, interval_points=1)
+    guesses = load_guesses("aim", aim.paths["solution"].parent)
+    lines: list[str] = []
+    started = predict("aim", human, None, config, progress=lines.append, guesses=guesses)
+    cold = predict("aim", human, None, config)
+    assert started.solution.success and cold.solution.success
+    assert any("earlier solve" in line for line in lines)
+    assert started.solution.iterations < cold.solution.iterations
+    assert started.report["aim_error_deg"] < 0.05
+    # Another grid does not fit, and says so; so does a folder without a solve.
+    with pytest.raises(InvalidGuess, match="variables"):
+        predict("aim", human, None, SolverConfig(n_nodes=6, n_control=4), guesses=guesses)
+    with pytest.raises(InvalidGuess, match="does not exist"):
+        load_guesses("aim", tmp_path)
+    with pytest.raises(InvalidGuess, match="going_prone_1"):
+        load_guesses("prone", tmp_path)
 
 
 @pytest.mark.slow
