@@ -51,8 +51,8 @@ def level_frame(rot: Any) -> Any:
     rotation about the vertical closest to ``rot``): the frame of a rounded contact area on
     flat ground (knee, elbow, hip, palm, rifle butt), whose wrench meets the ground's friction
     cone and support rectangle there, however the body part is tilted. It is defined unless
-    the site's normal points straight down; the same frame as
-    :func:`predyn.envs.human.contact_areas.level_rotation`, in CasADi.
+    the site's normal points straight down; the heading of
+    :func:`predyn.envs.human.contact_areas.level_axis`, in CasADi.
     """
     x, y = rot[0, 0] + rot[1, 1], rot[1, 0] - rot[0, 1]
     norm = ca.sqrt(x * x + y * y + LEVEL_FRAME_EPS)
@@ -255,14 +255,16 @@ class SymbolicDynamics:
         points: tuple[tuple[str, tuple[float, float, float]], ...] = (),
         level: tuple[bool, ...] = (),
     ) -> ca.Function:
-        """Torques, site poses and body points at one time node, from one kinematic pass.
+        """Torques, site poses, body points and world wrenches at a time, in one pass.
 
         ``(q, qd, qdd, local (6, n_areas)) -> (tau (nv,), pos (3, n_sites), rot (9, n_sites),
-        points (3, n_points))``: ``local`` holds the contact wrench of each area site about its
-        origin, in the site's frame, or in its :func:`level_frame` where ``level`` says so (one
-        flag per area site; none: all in the site's frame); ``rot`` holds each site's world
-        rotation, column-major; ``points`` are ``(body, position in the body frame)`` pairs,
-        returned in the world.
+        points (3, n_points), wrench (6, n_areas))``: ``local`` holds the contact wrench of
+        each area site about its origin, in the site's frame, or in its :func:`level_frame`
+        where ``level`` says so (one flag per area site; none: all in the site's frame);
+        ``rot`` holds each site's world rotation, column-major; ``points`` are ``(body,
+        position in the body frame)`` pairs, returned in the world; ``wrench`` is ``local`` in
+        the world, about each area site (the frames' one construction: the solver and its
+        reference take their world wrenches from here).
         """
         model = self._model
         q, qd, qdd = (ca.SX.sym(n, self.nv) for n in ("q", "qd", "qdd"))
@@ -272,6 +274,7 @@ class SymbolicDynamics:
             raise ValueError(f"{len(level)} level flags for {len(area_sites)} area sites")
         levelled = level or (False,) * len(area_sites)
         poses: dict[str, tuple[Any, Any]] = {}
+        applied: list[Any] = []  # the world wrenches, kept for the output
 
         def external(world: list[tuple[Any, Any]]) -> tuple[Any, Any]:
             for s in (*area_sites, *sites):
@@ -284,7 +287,8 @@ class SymbolicDynamics:
                 points.append(pos)
             if not area_sites:
                 return ca.SX.zeros(6, 1), ca.SX.zeros(3, 1)
-            return ca.horzcat(*wrenches), ca.horzcat(*points)
+            applied.append(ca.horzcat(*wrenches))
+            return applied[0], ca.horzcat(*points)
 
         tau, world = self._rnea(q, qd, qdd, None, None, bodies=bodies, external=external)
         pos = ca.horzcat(*[poses[s][0] for s in sites]) if sites else ca.SX.zeros(3, 0)
@@ -300,9 +304,9 @@ class SymbolicDynamics:
         return ca.Function(
             "node",
             [q, qd, qdd, local],
-            [tau, pos, rot, world_points],
+            [tau, pos, rot, world_points, applied[0] if applied else ca.SX.zeros(6, 1)],
             ["q", "qd", "qdd", "local"],
-            ["tau", "pos", "rot", "points"],
+            ["tau", "pos", "rot", "points", "wrench"],
         )
 
     def _rnea(

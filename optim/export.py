@@ -22,7 +22,7 @@ from predyn.envs.contact import (
     zmp_partition,
 )
 from predyn.envs.contact import zmp as zmp_point
-from predyn.envs.human.contact_areas import level_axis, level_rotation
+from predyn.envs.human.contact_areas import level_axis
 from predyn.envs.reference import MARGIN_NAMES, Reference, describe
 from predyn.optim.dynamics import euler_rate_matrix, euler_rate_matrix_dot, qpos_from_coordinates
 from predyn.optim.problem import ZMP_DISTANCE_EPS_M, PredictiveProblem, corner_offsets
@@ -214,8 +214,8 @@ def dense_motion(
     is its B-spline, which a line through the nodes misses by many degrees in a quick motion
     (kneeling: 26 deg at worst). Here the coordinates, their rates and accelerations are the
     spline's at each sample; each area's contact wrench (in its frame) is interpolated
-    linearly between the nodes around the sample (and turned into the world from the frame
-    the solver has it in: a rounded area's level frame), and the torques are the problem's own
+    linearly between the nodes around the sample (and turned into the world by the problem's
+    dynamics, in the frame the solver has it in), and the torques are the problem's own
     dynamics with both, so the base residual, zero at the nodes, need not be zero between
     them (it is at the solver's :attr:`~predyn.optim.problem.SolverConfig.interval_points`).
     Between two nodes an area is down, and carries a wrench, where it is down at both
@@ -253,13 +253,9 @@ def dense_motion(
         node = int(k[i]) + int(s[i] >= 1.0)
         fn = problem.node_fns[problem.node_attachment[node]]
         w = local[:, i].reshape(n_areas, 6).T if n_areas else np.zeros((6, 1))
-        tau_i, _, rot, _ = fn(q[i], qd[i], qdd[i], w)
+        tau_i, _, _, _, wrench_i = fn(q[i], qd[i], qdd[i], w)
         tau[i] = np.asarray(tau_i).ravel()
-        rot = np.asarray(rot)
-        for a in range(n_areas):
-            r_a = rot[:, a].reshape(3, 3, order="F")
-            r_a = level_rotation(r_a) if problem.level_areas[a] else r_a
-            world[i, a] = np.concatenate([r_a @ w[:3, a], r_a @ w[3:, a]])
+        world[i] = np.asarray(wrench_i).T[:n_areas]
     left, right = figures.margins[k], figures.margins[k + 1]
     both = np.isfinite(left) & np.isfinite(right)
     with np.errstate(invalid="ignore"):

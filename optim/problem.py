@@ -54,7 +54,6 @@ from predyn.optim.dynamics import (
     SymbolicDynamics,
     base_rotation,
     coordinates_from_qpos,
-    level_frame,
     qpos_from_coordinates,
 )
 
@@ -255,9 +254,10 @@ class PredictiveProblem:
         self.area_names = task.all_areas()
         self.body_areas: list[BodyContactArea] = [by_name[n] for n in self.area_names]
         self.level_areas = tuple(not _is_flat(n) for n in self.area_names)
-        """Which areas' wrenches are in their site's :func:`level_frame` (the rounded ones:
-        they touch the level ground tilted, within ``ROUNDED_CONTACT_CONE_DEG``); a flat area
-        lies flat on the ground, its site's frame level there."""
+        """Which areas' wrenches are in their site's level frame
+        (:func:`~predyn.optim.dynamics.level_frame`): the rounded ones, which touch the level
+        ground tilted (within ``ROUNDED_CONTACT_CONE_DEG``); a flat area lies flat on the
+        ground, its site's frame level there."""
         # One model per rifle attachment the task uses (seed table 6.8); the same joints, the
         # rifle's mass on the holding hand. The problem's ``human`` is the last node's.
         given = self.human.rifle.attachment
@@ -375,7 +375,7 @@ class PredictiveProblem:
             local = ca.reshape(wrench[:, k], 6, n_areas) * scale_w if n_areas else sym.zeros(6, 1)
             names = final if k == n_nodes - 1 else regular
             node_fn = final_fn if k == n_nodes - 1 else node_fns[self.node_attachment[k]]
-            tau, pos, rot, world_points = node_fn(q, qd, qdd, local)
+            tau, pos, rot, world_points, world_wrench = node_fn(q, qd, qdd, local)
             if points and not (k == 0 and self._start_fixed):
                 constraints.append(self._clearance(f"node {k}", points, world_points))
             if points and k < n_nodes - 1 and self._dense_check(k):
@@ -383,18 +383,15 @@ class PredictiveProblem:
                 t_mid = 0.5 * (grid.times[k] + grid.times[k + 1])
                 q_mid = (ca.DM(grid.basis(np.array([t_mid]))) @ control).T
                 zero = sym.zeros(nv, 1)
-                *_, mid_points = node_fns[self.node_attachment[k]](
+                _, _, _, mid_points, _ = node_fns[self.node_attachment[k]](
                     q_mid, zero, zero, sym.zeros(6, max(n_areas, 1))
                 )
                 constraints.append(self._clearance(f"after node {k}", points, mid_points))
             self.poses.append(
                 {name: (pos[:, i], ca.reshape(rot[:, i], 3, 3)) for i, name in enumerate(names)}
             )
-            w_world = []
-            for a, _area in enumerate(self.body_areas):
-                r_a = self.poses[k][area_sites[a]][1]
-                r_a = level_frame(r_a) if level[a] else r_a
-                w_world.append(ca.vertcat(r_a @ local[:3, a], r_a @ local[3:, a]))
+            w_world = [world_wrench[:, a] for a in range(n_areas)]
+            for a in range(n_areas):
                 if self.active[k, a] and cfg.contact == "ncm":
                     ncm_rows.append(ca.DM(g_local[a]) @ wrench[6 * a : 6 * a + 6, k])
             node_wrenches.append(w_world)

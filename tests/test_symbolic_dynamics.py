@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from predyn.envs.human.contact_areas import level_rotation
+from predyn.envs.human.contact_areas import level_axis
 from predyn.envs.human.model import HumanModel
 from predyn.envs.human.rifle import Rifle
 from predyn.optim.dynamics import (
@@ -266,7 +266,7 @@ def test_node_function_matches_separate_functions(setup):
     sites = ("rifle_rear_sight", "right_knee")
     node = dyn.node_function(areas, sites)
     local = rng.normal(size=(6, 2)) * 50
-    tau, pos, rot, _ = (np.asarray(v) for v in node(q, qd, qdd, local))
+    tau, pos, rot, _, world = (np.asarray(v) for v in node(q, qd, qdd, local))
     wrenches, points = np.zeros((6, 2)), np.zeros((3, 2))
     for slot, site in enumerate(areas):
         p, r = (np.asarray(v) for v in dyn.site_function(site)(q))
@@ -275,6 +275,7 @@ def test_node_function_matches_separate_functions(setup):
     # The fixture's wrench bodies are right_foot and left_toes: the bodies of these sites.
     expected = np.asarray(dyn.inverse_dynamics(q, qd, qdd, wrenches, points)).ravel()
     np.testing.assert_allclose(tau.ravel(), expected, atol=1e-9)
+    np.testing.assert_allclose(world, wrenches, atol=1e-9)
     for slot, site in enumerate(sites):
         p, r = (np.asarray(v) for v in dyn.site_function(site)(q))
         np.testing.assert_allclose(pos[:, slot], p.ravel(), atol=1e-12)
@@ -296,7 +297,7 @@ def test_level_frames_apply_the_same_world_wrench(setup):
     frame = np.asarray(level_frame(ca.DM(r)))
     np.testing.assert_allclose(frame.T @ frame, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(frame[:, 2], [0.0, 0.0, 1.0])
-    np.testing.assert_allclose(frame, level_rotation(r), atol=1e-12)
+    np.testing.assert_allclose(frame[:, 0], level_axis(r), atol=1e-12)
     headings = np.linspace(-np.pi, np.pi, 20001)
     c, s = np.cos(headings), np.sin(headings)
     turns = np.zeros((len(headings), 3, 3))

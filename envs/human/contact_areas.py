@@ -77,12 +77,6 @@ def level_axis(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.array([x / norm, y / norm, 0.0])
 
 
-def level_rotation(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
-    """World rotation of the level frame: :func:`level_axis`, world up and their cross."""
-    x = level_axis(rotation)
-    return np.column_stack([x, (-x[1], x[0], 0.0), (0.0, 0.0, 1.0)])
-
-
 class BodyContactArea(NamedTuple):
     """A rectangular contact area fixed to a body, in the body frame."""
 
