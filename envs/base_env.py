@@ -72,6 +72,7 @@ from predyn.envs.env_config import (
     target_point,
 )
 from predyn.envs.human.avatar import armor_catalogue
+from predyn.envs.human.contact_areas import level_heading
 from predyn.envs.human.joints import JOINT_NAMES
 from predyn.envs.human.model import HumanModel
 from predyn.envs.reference import InvalidReference, Reference, load_reference
@@ -619,11 +620,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         frames = d.site_xmat[sites].tolist()  # row-major 3 x 3: frame[:, 0] is (0, 3, 6)
         positions = d.site_xpos[sites].tolist()
         for i, frame, (cx, cy, cz) in zip(on.tolist(), frames, positions, strict=True):
-            # The heading of the site's twist about the vertical (contact_areas.level_axis),
-            # the solver's frame of the area's wrench (optim.dynamics.level_frame).
-            ax, ay = frame[0] + frame[4], frame[3] - frame[1]
-            norm = math.sqrt(ax * ax + ay * ay)
-            ax, ay = (ax / norm, ay / norm) if norm > 1e-9 else (1.0, 0.0)
+            # The solver's frame of the area's wrench (optim.dynamics.level_frame).
+            ax, ay = level_heading(frame[0], frame[1], frame[3], frame[4])
             fixed = self._fixed_areas.get(i)
             if fixed is not None:
                 ox, oy, oz, e1x, e1y = fixed[1]  # the area's centre and heading, as floats

@@ -52,7 +52,7 @@ def level_frame(rot: Any) -> Any:
     flat ground (knee, elbow, hip, palm, rifle butt), whose wrench meets the ground's friction
     cone and support rectangle there, however the body part is tilted. It is defined unless
     the site's normal points straight down; the heading of
-    :func:`predyn.envs.human.contact_areas.level_axis`, in CasADi.
+    :func:`predyn.envs.human.contact_areas.level_heading`, in CasADi.
     """
     x, y = rot[0, 0] + rot[1, 1], rot[1, 0] - rot[0, 1]
     norm = ca.sqrt(x * x + y * y + LEVEL_FRAME_EPS)

@@ -60,21 +60,26 @@ ROUNDED_CONTACT_CONE_DEG = 35.0
 may tilt while it is on the ground."""
 
 
-def level_axis(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unit heading of a site on level ground: the first axis of its twist about the vertical.
+def level_heading(r00: float, r01: float, r10: float, r11: float) -> tuple[float, float]:
+    """Unit heading ``(cos, sin)`` of a site on level ground, from its world rotation ``R``.
 
-    The twist is the rotation about the vertical closest to ``rotation``, angle
-    ``atan2(R10 - R01, R00 + R11)``; ``(R00 + R11, R10 - R01)`` has length ``1 + R22``, so it is
-    defined unless the site's normal points straight down (then +x). A rounded contact area on
+    It is the heading of the site's twist about the vertical, the rotation about the vertical
+    closest to ``R``: angle ``atan2(R10 - R01, R00 + R11)``; ``(R00 + R11, R10 - R01)`` has
+    length ``1 + R22``, so it is defined unless the site's normal points straight down (then
+    +x). A rounded contact area on
     flat ground takes this heading and world up as its frame, however the body part is tilted:
     the ground's friction cone and the support rectangle are level. For a site lying flat it
-    is the site's own first axis.
+    is the site's own first axis. Plain floats: the environments call it at every step.
     """
-    x, y = rotation[0, 0] + rotation[1, 1], rotation[1, 0] - rotation[0, 1]
-    norm = math.hypot(x, y)
-    if norm < 1e-9:
-        return np.array([1.0, 0.0, 0.0])
-    return np.array([x / norm, y / norm, 0.0])
+    x, y = r00 + r11, r10 - r01
+    norm = math.sqrt(x * x + y * y)
+    return (x / norm, y / norm) if norm > 1e-9 else (1.0, 0.0)
+
+
+def level_axis(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`level_heading` of a world rotation as a unit vector."""
+    c, s = level_heading(rotation[0, 0], rotation[0, 1], rotation[1, 0], rotation[1, 1])
+    return np.array([c, s, 0.0])
 
 
 class BodyContactArea(NamedTuple):
