@@ -62,19 +62,13 @@ def load_guesses(
     Raises :class:`InvalidGuess` when there is none.
     """
     root = Path(directory)
-    if task_name not in CHAINS:
-        files = [root / "solution.npz"]
-    else:
-        files = []
-        for part in CHAINS[task_name][:n_parts]:
-            path = root / part.name / "solution.npz"
-            if not path.is_file():
-                break
-            files.append(path)
-    if not files or not files[0].is_file():
-        where = files[0] if files else root / CHAINS[task_name][0].name / "solution.npz"
-        raise InvalidGuess(f"no earlier solve to start from: {where} does not exist")
-    return [load_solution(path) for path in files]
+    parts = CHAINS.get(task_name)
+    folders = [root] if parts is None else [root / part.name for part in parts[:n_parts]]
+    files = [folder / "solution.npz" for folder in folders]
+    if not files[0].is_file():
+        raise InvalidGuess(f"no earlier solve to start from: {files[0]} does not exist")
+    found = [path.is_file() for path in files] + [False]
+    return [load_solution(path) for path in files[: found.index(False)]]
 
 
 def guess_vector(problem: PredictiveProblem, guess: Solution, label: str) -> NDArray[np.float64]:
