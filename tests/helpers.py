@@ -1,10 +1,12 @@
 """Test helpers shared by several modules.
 
-Pinocchio's inverse dynamics with contact wrenches; a decision vector's motion as a solution.
+Pinocchio's inverse dynamics with contact wrenches; a decision vector's motion as a solution;
+the solver's contact rows of one area at one node.
 """
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pinocchio as pin
 
@@ -50,3 +52,14 @@ def solution_at(problem, x):
     """
     unsolved = {"g": problem.lbg, "f": np.zeros(1), "lam_g": problem.lbg * 0, "lam_x": x * 0}
     return _solution(problem, x, unsolved, {}, 0.0)
+
+
+def contact_rows(problem, x, node, area):
+    """The values of the solver's NCM, friction and torsion rows of ``area`` at ``node`` at
+    the decision vector ``x``."""
+    i = [c.label for c in problem.constraints].index("NCM, friction and torsion")
+    values = np.asarray(ca.Function("rows", [problem.x], [problem.constraints[i].g])(x)).ravel()
+    per_area = values.size // int(problem.active.sum())
+    order = [(k, b) for k in range(problem.grid.n_nodes) for b in np.flatnonzero(problem.active[k])]
+    j = order.index((node, problem.area_names.index(area)))
+    return values[j * per_area : (j + 1) * per_area]

@@ -8,12 +8,11 @@ on the area it builds for the re-partition (an independent construction), at a k
 posture whose knee is tilted.
 """
 
-import casadi as ca
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from helpers import solution_at
+from helpers import contact_rows, solution_at
 
 import predyn.envs  # noqa: F401  (registers the environments)
 from predyn.envs.contact.ncm import linear_constraints_satisfied
@@ -44,14 +43,7 @@ def _rows(problem, x, node, area, world):
     rotation = world_areas(problem, qpos)[a].rotation
     local = np.concatenate([rotation.T @ world[:3], rotation.T @ world[3:]])
     wrench[6 * a : 6 * a + 6, node] = local / problem.wrench_scale
-    i = [c.label for c in problem.constraints].index("NCM, friction and torsion")
-    values = np.asarray(
-        ca.Function("rows", [problem.x], [problem.constraints[i].g])(problem.pack(control, wrench))
-    ).ravel()
-    per_area = values.size // int(problem.active.sum())
-    order = [(k, b) for k in range(problem.grid.n_nodes) for b in np.flatnonzero(problem.active[k])]
-    j = order.index((node, a))
-    return values[j * per_area : (j + 1) * per_area]
+    return contact_rows(problem, problem.pack(control, wrench), node, area)
 
 
 def test_a_tilted_knees_rows_are_the_environments_level_ones(kneeling):

@@ -3,9 +3,9 @@ area admit a pure normal force exactly where its centre of pressure lies in the 
 ``1 - margin`` of the area's length and width, checked on a grid of points against that
 rectangle."""
 
-import casadi as ca
 import numpy as np
 import pytest
+from helpers import contact_rows
 
 from predyn.envs.human.model import HumanModel
 from predyn.envs.tasks import KNEEL
@@ -28,14 +28,7 @@ def _ncm_rows(problem, node, area, cop, force=300.0):
     local = np.array([0.0, 0.0, force, py * force, -px * force, 0.0])
     a = problem.area_names.index(area)
     wrench[6 * a : 6 * a + 6, node] = local / problem.wrench_scale
-    x = problem.pack(control, wrench)
-    i = [c.label for c in problem.constraints].index("NCM, friction and torsion")
-    block = problem.constraints[i].g
-    values = np.asarray(ca.Function("ncm", [problem.x], [block])(x)).ravel()
-    per_area = values.size // int(problem.active.sum())
-    order = [(k, b) for k in range(problem.grid.n_nodes) for b in np.flatnonzero(problem.active[k])]
-    j = order.index((node, a))
-    return values[j * per_area : (j + 1) * per_area]
+    return contact_rows(problem, problem.pack(control, wrench), node, area)
 
 
 @pytest.mark.parametrize("margin", [0.0, 0.25])
