@@ -54,6 +54,7 @@ from predyn.optim.dynamics import (
     SymbolicDynamics,
     base_rotation,
     coordinates_from_qpos,
+    level_frame,
     qpos_from_coordinates,
 )
 
@@ -365,7 +366,8 @@ class PredictiveProblem:
         }
         self.node_fns = node_fns
         """The dynamics at one time, by rifle attachment: ``(q, qd, qdd, local wrenches) ->
-        (tau, site positions, site rotations, body points)``, the contact areas' sites first."""
+        (tau, site positions, site rotations, body points, world wrenches)``, the contact
+        areas' sites first."""
         final_fn = self.dyn.node_function(area_sites, final, points, level)
         self.poses: list[dict[str, tuple[Any, Any]]] = []
         node_wrenches: list[list[Any]] = []
@@ -526,6 +528,19 @@ class PredictiveProblem:
                     )
         return rows
 
+    def support_corners(self, k: int, a: int) -> list[Any]:
+        """The world corners of area ``a``'s support rectangle at node ``k``.
+
+        Four (3, 1) expressions in the order of :func:`corner_offsets`, about the area's site:
+        in the site's frame for a flat area, in its level frame
+        (:func:`~predyn.optim.dynamics.level_frame`) for a rounded one, as its NCM rows have it.
+        """
+        area = self.body_areas[a]
+        p_a, r_a = self.poses[k][f"{area.name}_area"]
+        if self.level_areas[a]:
+            r_a = level_frame(r_a)
+        return [p_a + r_a @ ca.DM(o) for o in corner_offsets(area.size)]
+
     def _zmp_constraints(self, node_wrenches: list[list[Any]], support: Any) -> list[Constraint]:
         """The ZMP method of sec. 4.6 on the ground plane, written on the wrench variables.
 
@@ -543,11 +558,7 @@ class PredictiveProblem:
             on = np.flatnonzero(self.active[k])
             if not len(on):
                 continue
-            corners = []
-            for a in on:
-                area = self.body_areas[a]
-                p_a, r_a = self.poses[k][f"{area.name}_area"]
-                corners += [p_a + r_a @ ca.DM(o) for o in corner_offsets(area.size)]
+            corners = [c for a in on for c in self.support_corners(k, int(a))]
             n_corners = self.n_support_corners[k]
             lam = support[offset : offset + n_corners]
             offset += n_corners

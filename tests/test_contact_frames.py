@@ -8,6 +8,7 @@ on the area it builds for the re-partition (an independent construction), at a k
 posture whose knee is tilted.
 """
 
+import casadi as ca
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -101,3 +102,25 @@ def test_the_reference_has_the_solvers_world_wrenches_at_the_nodes(kneeling):
     assert np.abs(sol.wrenches[:, a]).max() > 10.0  # the knee carries something
     scale = float(np.abs(sol.wrenches).max())
     np.testing.assert_allclose(dense.wrenches[at], sol.wrenches, rtol=0, atol=1e-9 * scale)
+
+
+def test_the_zmp_methods_support_rectangle_of_a_tilted_knee_lies_level(kneeling):
+    """The ZMP method's support polygon (sec. 4.6) takes a rounded area's corners from its
+    level rectangle too: at the tilted knee, the solver's corners are the environment's."""
+    problem, x = kneeling
+    node = problem.grid.n_nodes - 1
+    a = problem.area_names.index(AREA)
+    corners = ca.Function("corners", [problem.x], problem.support_corners(node, a))
+    solver = np.array([np.asarray(c).ravel() for c in corners(x)])
+
+    env = gym.make("predyn/Kneel-v0").unwrapped
+    env.data.qpos[:] = solution_at(problem, x).qpos[node]
+    mujoco.mj_forward(env.model, env.data)
+    i = env.area_names.index(AREA)
+    active = np.zeros(len(env.area_names), dtype=bool)
+    active[i] = True
+    (area,) = env._contact_areas(active)
+    expected = area.center + area.vertices[:, :1] * area.e1 + area.vertices[:, 1:] * area.e2
+    assert np.ptp(solver[:, 2]) < 1e-9  # level, where the tilted site's corners are not
+    for corner in solver:
+        assert np.min(np.linalg.norm(expected - corner, axis=1)) < 1e-9
