@@ -219,7 +219,9 @@ def solver_inputs(
     """The numbers IPOPT solves ``problem`` with: start point, bounds, target, multipliers.
 
     The start posture of a part of a chain enters here only (the start rows' bounds), not the
-    solver: one built for a part serves every start posture of it.
+    solver: one built for a part serves every start posture of it. A warm start's multipliers
+    are passed only where they are this problem's (a solve of the same variables with other
+    rows, such as one from before a change of the contact rows, starts from its motion alone).
     """
     args = {
         "x0": np.asarray(x0, dtype=float),
@@ -229,8 +231,10 @@ def solver_inputs(
         "ubg": problem.ubg,
         "p": problem.target,
     }
-    if warm is not None:
-        args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
+    if warm is not None and warm.lam_x.size == problem.lbx.size:
+        args["lam_x0"] = warm.lam_x
+        if warm.lam_g.size == problem.lbg.size:
+            args["lam_g0"] = warm.lam_g
     return args
 
 

@@ -19,7 +19,12 @@ from predyn.optim.predict import (
     predict,
 )
 from predyn.optim.problem import PredictiveProblem, SolverConfig
-from predyn.optim.solve import constraint_violation, largest_violations, load_solution
+from predyn.optim.solve import (
+    constraint_violation,
+    largest_violations,
+    load_solution,
+    solver_inputs,
+)
 
 COARSE = {"n_nodes": 5, "n_control": 4, "max_iter": 1500}
 
@@ -126,6 +131,17 @@ def test_warm_start_from_a_neighbouring_target(human, aim):
 
 
 @pytest.mark.slow
+def test_a_warm_start_with_other_rows_keeps_its_motion_not_its_multipliers(human, aim):
+    """A solution of the same variables with other rows (one row fewer here) warm-starts from
+    its motion: its row multipliers, of another length, are not passed to IPOPT."""
+    problem = aim.problem
+    other = aim.solution._replace(lam_g=aim.solution.lam_g[:-1])
+    inputs = solver_inputs(problem, aim.solution.x, other)
+    assert "lam_g0" not in inputs
+    np.testing.assert_array_equal(inputs["lam_x0"], aim.solution.lam_x)
+    assert solver_inputs(problem, aim.solution.x, aim.solution)["lam_g0"] is aim.solution.lam_g
+
+
 def test_an_earlier_solve_starts_one_with_other_options(human, aim, tmp_path):
     """``predyn solve --guess``: the nodes-only solve's files start one with interval points,
     which then needs fewer iterations than from the inverse-kinematics guess."""
