@@ -149,6 +149,14 @@ class SolverConfig:
     Without them the motion between the nodes is balanced, and within the joints' strength,
     only as far as the spline happens to be (the 15-node kneel: off balance by a median of
     11 % of the body weight, torques up to 3.9 times a joint's limit)."""
+    interval_contact: bool = False
+    """At the interval points, an area down at both ends of the interval stays down too: on
+    the ground, flat if it is flat, and in place, each within ``CONTACT_SLIP_TOLERANCE``
+    (:meth:`PredictiveProblem._contact_constraints`); nothing without interval points.
+    Without it the spline moves the areas
+    freely between the nodes: the kneel's standing foot rose 4.2 mm and sank 4.7 mm between
+    them and tilted 0.84 deg, where a simulated foot lifts off or rolls onto an edge
+    (``benchmarks/reference_ground.py``)."""
     swing_clearance_m: float = 0.0
     """Least height of a lifted contact site, m: a ground site that an area of the task's
     schedule holds at some node (a foot's corners, a knee) stays this far above the ground
@@ -488,6 +496,10 @@ class PredictiveProblem:
         """
         grid, n_points = self.grid, self.config.interval_points
         n_areas = len(self.area_names)
+        self.interval_poses: list[list[dict[str, tuple[Any, Any]]]] = [
+            [] for _ in range(grid.n_nodes - 1)
+        ]
+        """The sites' poses at each interval's points, as :attr:`poses` at the nodes."""
         if n_points <= 0:
             return []
         torque_lo, torque_hi = self.human.mj_model.actuator_ctrlrange.T
@@ -510,7 +522,13 @@ class PredictiveProblem:
                     local = ca.reshape(w, 6, n_areas) * scale_w
                 else:
                     local = ca.SX.zeros(6, 1)
-                tau, pos, *_ = node_fn(q, qd, qdd, local)
+                tau, pos, rot, *_ = node_fn(q, qd, qdd, local)
+                self.interval_poses[k].append(
+                    {
+                        name: (pos[:, i], ca.reshape(rot[:, i], 3, 3))
+                        for i, name in enumerate(self._regular_sites)
+                    }
+                )
                 rows.append(Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero))
                 if self.config.torque_limits:
                     rows.append(
@@ -639,11 +657,66 @@ class PredictiveProblem:
         the heading of the line from the first area to it, which stays put. With both areas'
         heights exact and both held in place, the body's rows repeat one another (the
         smallest singular value of the active Jacobian at a solved aim while prone was 1e-14).
+
+        With :attr:`SolverConfig.interval_contact`, at the interval points an area down at
+        both ends of the interval has the same rows, each within the tolerance: the spline
+        has fewer degrees of freedom than exact rows there would take.
         """
         out = []
-        first_on: dict[tuple[int, str], str] = {}  # (node, body) -> first rounded area down
+        # (node, body) -> the first rounded area down on it, at the node and in its interval
+        first_on: dict[tuple[int, str], str] = {}
+        first_between: dict[tuple[int, str], str] = {}
         cos_cone = float(np.cos(np.deg2rad(ROUNDED_CONTACT_CONE_DEG)))
         index = {name: a for a, name in enumerate(self.area_names)}
+        between = self.config.interval_contact
+
+        def rows(
+            area: BodyContactArea,
+            pose: dict[str, tuple[Any, Any]],
+            first: int,
+            sole_down: bool,
+            other: str | None,
+            after_first: bool,
+        ) -> tuple[Any, int]:
+            """An area's rows at one pose, and how many of the last ones may slip."""
+            pk, rk = pose[f"{area.name}_area"]
+            p0, r0 = self.poses[first][f"{area.name}_area"]
+            if sole_down:
+                sole = area.name.replace("_toe", "_sole")
+                return ca.dot(rk[:, 2], pose[f"{sole}_area"][1][:, 0]), 0
+            if _is_flat(area.name):
+                g = ca.vertcat(pk[2], rk[0, 2], rk[1, 2])
+                if not after_first:
+                    return g, 0
+                return ca.vertcat(g, pk[:2] - p0[:2], _cross_z(rk[:, 0], r0[:, 0])), 3
+            if other is not None:
+                # Second area on the body: its height and the heading of the line from the
+                # first area to it, both within the tolerance.
+                if not after_first:
+                    return pk[2], 1
+                u_k = pk[:2] - pose[f"{other}_area"][0][:2]
+                u_0 = p0[:2] - self.poses[first][f"{other}_area"][0][:2]
+                spin = _cross_z(u_k, u_0) / (ca.norm_2(u_k) * ca.norm_2(u_0))
+                return ca.vertcat(pk[2], spin), 2
+            if not after_first:
+                return pk[2], 0
+            return ca.vertcat(pk[2], pk[:2] - p0[:2]), 2
+
+        def add(area: BodyContactArea, label: str, g: Any, slip: int, rk: Any, cone: bool) -> None:
+            if cone:
+                out.append(
+                    Constraint(
+                        f"{area.name} normal near vertical, {label}",
+                        rk[2, 2],
+                        np.array([cos_cone]),
+                        np.array([np.inf]),
+                    )
+                )
+            n = g.shape[0]
+            tol = np.zeros(n)
+            tol[n - slip :] = CONTACT_SLIP_TOLERANCE
+            out.append(Constraint(f"{area.name} on the ground, {label}", g, -tol, tol))
+
         for a, area in enumerate(self.body_areas):
             flat = _is_flat(area.name)
             sole = area.name.replace("_toe", "_sole") if area.name.endswith("_toe") else None
@@ -654,51 +727,29 @@ class PredictiveProblem:
                     k += 1
                     continue
                 first = k
-                p0, r0 = self.poses[first][f"{area.name}_area"]
                 while k < len(col) and col[k]:
-                    if k == 0 and self._start_fixed:
-                        k += 1  # implied by the start posture (see _start_fixed)
-                        continue
-                    pk, rk = self.poses[k][f"{area.name}_area"]
-                    label = f"{area.name} on the ground, node {k}"
-                    rests_on_sole = sole in index and self.active[k, index[sole]]
-                    slip = 0  # rows after the touch-down rows that may slip by the tolerance
-                    if rests_on_sole:
-                        g = ca.dot(rk[:, 2], self.poses[k][f"{sole}_area"][1][:, 0])
-                    elif flat:
-                        g = ca.vertcat(pk[2], rk[0, 2], rk[1, 2])
-                        if k > first:
-                            spin = _cross_z(rk[:, 0], r0[:, 0])
-                            g, slip = ca.vertcat(g, pk[:2] - p0[:2], spin), 3
-                    elif (k, area.body) in first_on:
-                        # Second area on the body: its height and the heading of the line
-                        # from the first area to it, both within the tolerance.
-                        other = f"{first_on[(k, area.body)]}_area"
-                        g, slip = pk[2], 1
-                        if k > first:
-                            u_k = pk[:2] - self.poses[k][other][0][:2]
-                            u_0 = p0[:2] - self.poses[first][other][0][:2]
-                            spin = _cross_z(u_k, u_0) / (ca.norm_2(u_k) * ca.norm_2(u_0))
-                            g, slip = ca.vertcat(g, spin), 2
-                    else:
-                        first_on[(k, area.body)] = area.name
-                        if k == first:
-                            g = pk[2]
-                        else:
-                            g, slip = ca.vertcat(pk[2], pk[:2] - p0[:2]), 2
-                    if not flat and not rests_on_sole:
-                        out.append(
-                            Constraint(
-                                f"{area.name} normal near vertical, node {k}",
-                                rk[2, 2],
-                                np.array([cos_cone]),
-                                np.array([np.inf]),
-                            )
-                        )
-                    n = g.shape[0]
-                    tol = np.zeros(n)
-                    tol[n - slip :] = CONTACT_SLIP_TOLERANCE
-                    out.append(Constraint(label, g, -tol, tol))
+                    sole_down = sole in index and bool(self.active[k, index[sole]])
+                    cone = not flat and not sole_down
+                    if not (k == 0 and self._start_fixed):  # else implied by the start posture
+                        other = first_on.get((k, area.body))
+                        if not flat and not sole_down and other is None:
+                            first_on[(k, area.body)] = area.name
+                        g, slip = rows(area, self.poses[k], first, sole_down, other, k > first)
+                        add(area, f"node {k}", g, slip, self.poses[k][f"{area.name}_area"][1], cone)
+                    if between and k + 1 < len(col) and col[k + 1] and self.interval_poses[k]:
+                        # Down at both nodes, so down between them too: the same rows at the
+                        # interval points, each within the tolerance (the spline's pose there
+                        # is not free to meet them exactly).
+                        sole_down = sole_down and bool(self.active[k + 1, index[str(sole)]])
+                        cone = not flat and not sole_down
+                        other = first_between.get((k, area.body))
+                        if cone and other is None:
+                            first_between[(k, area.body)] = area.name
+                        n_points = len(self.interval_poses[k])
+                        for j, pose in enumerate(self.interval_poses[k], start=1):
+                            g, _ = rows(area, pose, first, sole_down, other, True)
+                            label = f"node {k} + {j / (n_points + 1):.2f}"
+                            add(area, label, g, g.shape[0], pose[f"{area.name}_area"][1], cone)
                     k += 1
         return out
 

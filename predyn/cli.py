@@ -190,6 +190,12 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     except InvalidGuess as err:
         print(f"predyn solve: error: --guess: {err}", file=sys.stderr)
         return 2
+    if args.interval_contact and args.interval_points < 1:
+        print(
+            "predyn solve: error: --interval-contact needs --interval-points 1 or more",
+            file=sys.stderr,
+        )
+        return 2
     avatar, rifle = _avatar_and_rifle(args)
     config = SolverConfig(
         contact=args.contact,
@@ -199,6 +205,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         print_level=0 if args.quiet else 5,
         hessian_threads=args.hessian_threads,
         interval_points=args.interval_points,
+        interval_contact=args.interval_contact,
         swing_clearance_m=args.swing_clearance,
         cop_margin=args.cop_margin,
     )
@@ -328,6 +335,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="times inside each interval between two nodes where the base's equilibrium, "
         "the torque limits and the ground hold too, the wrenches interpolated linearly "
         "(default 0: at the nodes only)",
+    )
+    p.add_argument(
+        "--interval-contact",
+        action="store_true",
+        help="at the interval points, the areas down at both nodes stay down too: on the "
+        "ground, flat, in place, within 1 mm (needs --interval-points)",
     )
     p.add_argument(
         "--swing-clearance",

@@ -96,6 +96,12 @@ def _setting(value: str) -> tuple[str, Any]:
 def _cmd_dataset(args: argparse.Namespace) -> int:
     from predyn.rl.dataset import InvalidDataset, build_dataset, plan_samples
 
+    if args.interval_contact and not args.interval_points:
+        print(
+            "predyn dataset: error: --interval-contact needs --interval-points 1 or more",
+            file=sys.stderr,
+        )
+        return 2
     task = TASKS[args.task]
     centre = task.default_target
     low = args.low or [c - h for c, h in zip(centre, BOX_HALF_SIZE_M, strict=True)]
@@ -106,6 +112,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         "n_control": args.control,
         "hessian_threads": args.hessian_threads,
         "interval_points": args.interval_points,
+        "interval_contact": args.interval_contact or None,
         "swing_clearance_m": args.swing_clearance,
         "mu": args.mu,
         "cop_margin": args.cop_margin,
@@ -259,6 +266,12 @@ def add_subcommands(subparsers: Any) -> None:
         metavar="N",
         help="times between two nodes where the base's equilibrium, the torque limits and the "
         "ground hold too (default: 0)",
+    )
+    p.add_argument(
+        "--interval-contact",
+        action="store_true",
+        help="at the interval points, the areas down at both nodes stay down too (needs "
+        "--interval-points)",
     )
     p.add_argument(
         "--swing-clearance",

@@ -27,7 +27,9 @@ def human():
 
 @pytest.fixture(scope="module")
 def kneel(human):
-    config = SolverConfig(**GRID, interval_points=2, swing_clearance_m=CLEARANCE_M)
+    config = SolverConfig(
+        **GRID, interval_points=2, interval_contact=True, swing_clearance_m=CLEARANCE_M
+    )
     return PredictiveProblem(human, KNEEL, np.array(KNEEL.default_target), config)
 
 
@@ -76,10 +78,20 @@ def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel
         len(set(GROUND_SITES) - (_held(problem, k) & _held(problem, k + 1)))
         for k in range(grid.n_nodes - 1)
     )
-    # Per interval point: the base's and the joints' rows, and the sites not held at both
-    # nodes; the node rows of the lifted sites are in both, with other bounds.
+    # An area down at both nodes keeps it between them: one row for toes on a sole that is
+    # down too, six for another flat area, three and the normal's cone for a rounded one.
+    names, contact = problem.area_names, 0
+    for k in range(grid.n_nodes - 1):
+        for a in np.flatnonzero(problem.active[k] & problem.active[k + 1]):
+            sole = names[a].replace("_toe", "_sole")
+            if names[a].endswith("_toe") and problem.active[k : k + 2, names.index(sole)].all():
+                contact += 1
+            else:
+                contact += 4 if problem.level_areas[a] else 6
+    # Per interval point: the base's and the joints' rows, the sites not held at both nodes
+    # (the node rows of the lifted sites are in both, with other bounds) and those areas'.
     extra = problem.g.shape[0] - plain.g.shape[0]
-    assert extra == 2 * (problem.nv * (grid.n_nodes - 1) + ground)
+    assert extra == 2 * (problem.nv * (grid.n_nodes - 1) + ground + contact)
     x = _some_motion(problem)
     by_label = _rows(problem, x)
     control, wrench = problem.unpack(x)
@@ -176,6 +188,84 @@ def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
             np.testing.assert_allclose(lower, floors, rtol=0, atol=1e-15)
     # Lifting, landing, off at both nodes, and never down all occur in the kneel schedule.
     assert kinds == {"lifting", "landing", "off at both nodes", "never down"}
+
+
+def _area_poses(problem, q):
+    """MuJoCo's world position and rotation of every contact area's site at coordinates q."""
+    m = problem.human.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos_from_coordinates(q, problem.base)
+    mujoco.mj_kinematics(m, d)
+    return {
+        a: (d.site_xpos[m.site(f"{a}_area").id].copy(), d.site_xmat[m.site(f"{a}_area").id])
+        for a in problem.area_names
+    }
+
+
+def test_an_area_down_at_both_nodes_stays_down_between_them(kneel):
+    """An area down at two neighbouring nodes is down at the interval points too: flat, on the
+    ground and where it was put down (a sole), or on its sole's plane (toes on a sole that is
+    down), each row within the slip tolerance; MuJoCo's sites give the same values. Without
+    these rows the solved kneel's standing foot rose 3.5 mm and sank 4.1 mm between nodes."""
+    problem, grid = kneel, kneel.grid
+    x = _some_motion(problem, seed=3)
+    rows = _rows(problem, x)
+    control, _ = problem.unpack(x)
+    node_poses = [
+        _area_poses(problem, grid.basis(grid.times[[k]])[0] @ control) for k in range(grid.n_nodes)
+    ]
+
+    def sole_down(sole, k):
+        return problem.active[k : k + 2, problem.area_names.index(sole)].all()
+
+    checked = set()
+    for a, name in enumerate(problem.area_names):
+        col = problem.active[:, a]
+        first = None
+        for k in range(grid.n_nodes - 1):
+            first = (k if first is None else first) if col[k] else None
+            for s in (1 / 3, 2 / 3):
+                label = f"{name} on the ground, node {k} + {s:.2f}"
+                assert (label in rows) == bool(col[k] and col[k + 1]), label
+                if label not in rows:
+                    continue
+                values, lower, upper = rows[label]
+                np.testing.assert_allclose(upper, 1e-3)
+                np.testing.assert_allclose(lower, -1e-3)
+                t = np.array([(1 - s) * grid.times[k] + s * grid.times[k + 1]])
+                pose = _area_poses(problem, grid.basis(t)[0] @ control)
+                p, r = pose[name]
+                r = r.reshape(3, 3)
+                sole = name.replace("_toe", "_sole")
+                p0, r0 = node_poses[first][name]
+                x0 = r0.reshape(3, 3)[:, 0]
+                if name.endswith("_toe") and sole_down(sole, k):
+                    expected = [r[:, 2] @ pose[sole][1].reshape(3, 3)[:, 0]]
+                    checked.add("toe on its sole")
+                elif problem.level_areas[a]:
+                    expected = [p[2], *(p[:2] - p0[:2])]
+                    cone = rows[f"{name} normal near vertical, node {k} + {s:.2f}"][0]
+                    np.testing.assert_allclose(cone, r[2, 2], rtol=0, atol=1e-12)
+                    checked.add("rounded area")
+                else:
+                    spin = r[0, 0] * x0[1] - r[1, 0] * x0[0]
+                    expected = [p[2], r[0, 2], r[1, 2], *(p[:2] - p0[:2]), spin]
+                    checked.add("flat area")
+                np.testing.assert_allclose(values, expected, rtol=0, atol=1e-9)
+    assert checked == {"toe on its sole", "flat area", "rounded area"}
+
+
+def test_the_areas_rows_between_the_nodes_are_an_option(human):
+    """Without ``interval_contact`` no area has rows between the nodes, nor with it and no
+    interval points."""
+    between = {}
+    for points, contact in ((2, False), (0, True)):
+        config = SolverConfig(**GRID, interval_points=points, interval_contact=contact)
+        problem = PredictiveProblem(human, KNEEL, np.array(KNEEL.default_target), config)
+        labels = [c.label for c in problem.constraints if " + " in c.label]
+        between[points] = len(labels)
+        assert not any("on the ground" in label for label in labels)
+    assert between[2] > 0 and between[0] == 0  # the base's rows are there, the areas' not
 
 
 def test_a_lifted_site_keeps_the_clearance_at_the_nodes(human, kneel):

@@ -48,6 +48,21 @@ def test_bad_arguments_exit_2_with_a_message(argv, words, capsys):
     assert words in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["solve", "kneel", "--interval-contact"],
+        ["dataset", "kneel", "--out", "x", "--interval-contact"],
+    ],
+)
+def test_rows_between_the_nodes_need_interval_points(argv, capsys, tmp_path):
+    """Refused before anything is built or written."""
+    argv = [a if a != "x" else str(tmp_path / "x") for a in argv]
+    assert main(argv) == 2
+    assert "--interval-contact needs --interval-points 1 or more" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
 def test_bad_values_exit_2_naming_them(tmp_path, capsys):
     argv = ["train", "aim", "--out", str(tmp_path / "run"), "--set", "ppo.learnin_rate=1e-4"]
     assert main(argv) == 2
