@@ -93,6 +93,23 @@ def _setting(value: str) -> tuple[str, Any]:
 
 
 # --------------------------------------------------------------------------- commands
+def dataset_solver_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The solver options ``predyn dataset`` was given (those left out keep their defaults)."""
+    flags = {
+        "n_nodes": args.nodes,
+        "n_control": args.control,
+        "hessian_threads": args.hessian_threads,
+        "interval_points": args.interval_points,
+        "interval_contact": args.interval_contact or None,
+        "swing_clearance_m": args.swing_clearance,
+        "mu": args.mu,
+        "cop_margin": args.cop_margin,
+    }
+    options: dict[str, Any] = {"max_iter": args.max_iter}
+    options.update({name: value for name, value in flags.items() if value is not None})
+    return options
+
+
 def _cmd_dataset(args: argparse.Namespace) -> int:
     from predyn.rl.dataset import InvalidDataset, build_dataset, plan_samples
 
@@ -107,18 +124,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     low = args.low or [c - h for c, h in zip(centre, BOX_HALF_SIZE_M, strict=True)]
     high = args.high or [c + h for c, h in zip(centre, BOX_HALF_SIZE_M, strict=True)]
     grid = args.grid if args.grid is not None or args.samples is not None else [3, 3, 1]
-    flags = {
-        "n_nodes": args.nodes,
-        "n_control": args.control,
-        "hessian_threads": args.hessian_threads,
-        "interval_points": args.interval_points,
-        "interval_contact": args.interval_contact or None,
-        "swing_clearance_m": args.swing_clearance,
-        "mu": args.mu,
-        "cop_margin": args.cop_margin,
-    }
-    options: dict[str, Any] = {"max_iter": args.max_iter}
-    options.update({name: value for name, value in flags.items() if value is not None})
+    options = dataset_solver_options(args)
     try:
         plan = plan_samples(low, high, grid, args.samples, args.avatars, args.seed)
         result = build_dataset(

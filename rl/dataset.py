@@ -51,6 +51,7 @@ SOLVER_OPTIONS = (
     "n_nodes",
     "n_control",
     "interval_points",
+    "interval_contact",
     "swing_clearance_m",
     "cop_margin",
     "max_iter",

@@ -7,7 +7,10 @@ import sys
 
 import pytest
 
-from predyn.cli import main
+from predyn.cli import build_parser, main
+from predyn.optim.problem import SolverConfig
+from predyn.rl.cli import dataset_solver_options
+from predyn.rl.dataset import SOLVER_OPTIONS
 
 
 @pytest.mark.parametrize("command", ["dataset", "train", "eval"])
@@ -46,6 +49,21 @@ def test_bad_arguments_exit_2_with_a_message(argv, words, capsys):
         main(argv)
     assert stop.value.code == 2
     assert words in capsys.readouterr().err
+
+
+def test_every_solver_flag_of_a_dataset_is_a_solver_option_it_takes():
+    """Each solver flag of ``predyn dataset`` given at once: all reach the dataset's options
+    and all are ones it accepts (``--interval-contact`` was once refused there)."""
+    argv = [
+        *("dataset", "kneel", "--out", "x", "--nodes", "9", "--control", "9"),
+        *("--hessian-threads", "2", "--interval-points", "1", "--interval-contact"),
+        *("--swing-clearance", "0.02", "--mu", "0.6", "--cop-margin", "0.25"),
+    ]
+    args = build_parser().parse_args(argv)
+    options = dataset_solver_options(args)
+    assert len(options) == 9  # the eight flags and the iteration limit
+    assert set(options) <= set(SOLVER_OPTIONS)
+    SolverConfig(**options)
 
 
 @pytest.mark.parametrize(
