@@ -226,6 +226,11 @@ def _cross_z(a: Any, b: Any) -> Any:
     return a[0] * b[1] - a[1] * b[0]
 
 
+def _site_poses(names: Sequence[str], pos: Any, rot: Any) -> dict[str, tuple[Any, Any]]:
+    """Each site's world position and rotation from a node function's ``pos`` and ``rot``."""
+    return {name: (pos[:, i], ca.reshape(rot[:, i], 3, 3)) for i, name in enumerate(names)}
+
+
 def _within(share: float, interval: tuple[float, float] | None) -> bool:
     """Whether a time share lies in a closed share interval (``None``: never)."""
     return interval is not None and interval[0] - 1e-9 <= share <= interval[1] + 1e-9
@@ -397,9 +402,7 @@ class PredictiveProblem:
                     q_mid, zero, zero, sym.zeros(6, max(n_areas, 1))
                 )
                 constraints.append(self._clearance(f"after node {k}", points, mid_points))
-            self.poses.append(
-                {name: (pos[:, i], ca.reshape(rot[:, i], 3, 3)) for i, name in enumerate(names)}
-            )
+            self.poses.append(_site_poses(names, pos, rot))
             w_world = [world_wrench[:, a] for a in range(n_areas)]
             for a in range(n_areas):
                 if self.active[k, a] and cfg.contact == "ncm":
@@ -423,7 +426,9 @@ class PredictiveProblem:
             effort += effort_k
             discomfort += discomfort_k
             objective_terms.append(effort_k + discomfort_k)
-        constraints += self._interval_dynamics(control, wrench)
+        interval_rows, self.interval_poses = self._interval_dynamics(control, wrench)
+        """The sites' poses at each interval's points, as :attr:`poses` at the nodes."""
+        constraints += interval_rows
         self.tau_fn = ca.Function("tau_nodes", [self.x], [ca.horzcat(*taus)])  # no target in tau
         self.wrench_fn = ca.Function("world_wrenches", [self.x], [ca.horzcat(*world_wrenches)])
         self.effort_fn = ca.Function("effort", [self.x], [effort])
@@ -487,21 +492,21 @@ class PredictiveProblem:
         """
         return np.asarray(self.active[k] & self.active[k + 1], dtype=bool)
 
-    def _interval_dynamics(self, control: Any, wrench: Any) -> list[Constraint]:
+    def _interval_dynamics(
+        self, control: Any, wrench: Any
+    ) -> tuple[list[Constraint], list[list[dict[str, tuple[Any, Any]]]]]:
         """The base's equilibrium, the torque limits and the ground at the interval points.
 
         At each of :attr:`SolverConfig.interval_points` times an interval, the wrenches are
         the lines between their node values (the areas of :meth:`interval_wrench_mask`), and
         the ground sites not held at both nodes keep the heights of :meth:`ground_floors`.
+        Returned with the sites' poses there, per interval and point.
         """
         grid, n_points = self.grid, self.config.interval_points
         n_areas = len(self.area_names)
-        self.interval_poses: list[list[dict[str, tuple[Any, Any]]]] = [
-            [] for _ in range(grid.n_nodes - 1)
-        ]
-        """The sites' poses at each interval's points, as :attr:`poses` at the nodes."""
+        poses: list[list[dict[str, tuple[Any, Any]]]] = [[] for _ in range(grid.n_nodes - 1)]
         if n_points <= 0:
-            return []
+            return [], poses
         torque_lo, torque_hi = self.human.mj_model.actuator_ctrlrange.T
         scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, max(n_areas, 1))
         scale = ca.DM([self.weight] * 6)
@@ -523,12 +528,7 @@ class PredictiveProblem:
                 else:
                     local = ca.SX.zeros(6, 1)
                 tau, pos, rot, *_ = node_fn(q, qd, qdd, local)
-                self.interval_poses[k].append(
-                    {
-                        name: (pos[:, i], ca.reshape(rot[:, i], 3, 3))
-                        for i, name in enumerate(self._regular_sites)
-                    }
-                )
+                poses[k].append(_site_poses(self._regular_sites, pos, rot))
                 rows.append(Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero))
                 if self.config.torque_limits:
                     rows.append(
@@ -544,7 +544,7 @@ class PredictiveProblem:
                             np.full(len(floors), np.inf),
                         )
                     )
-        return rows
+        return rows, poses
 
     def support_corners(self, k: int, a: int) -> list[Any]:
         """The world corners of area ``a``'s support rectangle at node ``k``.
