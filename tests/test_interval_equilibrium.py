@@ -147,12 +147,17 @@ def test_the_reference_puts_no_wrench_on_an_area_down_at_one_node_only(kneel):
         assert np.any(dense.wrenches[i][down] != 0.0)
 
 
-def _site_heights(problem, q):
-    m = problem.human.mj_model
-    d = mujoco.MjData(m)
+def _kinematics(problem, q):
+    """MuJoCo's kinematics at the solver's coordinates ``q``."""
+    d = mujoco.MjData(problem.human.mj_model)
     d.qpos[:] = qpos_from_coordinates(q, problem.base)
-    mujoco.mj_kinematics(m, d)
-    return {name: float(d.site_xpos[m.site(name).id, 2]) for name in GROUND_SITES}
+    mujoco.mj_kinematics(problem.human.mj_model, d)
+    return d
+
+
+def _site_heights(problem, q):
+    d = _kinematics(problem, q)
+    return {name: float(d.site(name).xpos[2]) for name in GROUND_SITES}
 
 
 def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
@@ -192,14 +197,9 @@ def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
 
 def _area_poses(problem, q):
     """MuJoCo's world position and rotation of every contact area's site at coordinates q."""
-    m = problem.human.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos_from_coordinates(q, problem.base)
-    mujoco.mj_kinematics(m, d)
-    return {
-        a: (d.site_xpos[m.site(f"{a}_area").id].copy(), d.site_xmat[m.site(f"{a}_area").id])
-        for a in problem.area_names
-    }
+    d = _kinematics(problem, q)
+    sites = {a: d.site(f"{a}_area") for a in problem.area_names}
+    return {a: (site.xpos.copy(), site.xmat.copy()) for a, site in sites.items()}
 
 
 def test_an_area_down_at_both_nodes_stays_down_between_them(kneel):
