@@ -20,6 +20,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from predyn.optim.problem import FLAT_AREA_SUFFIXES
 from predyn.rl.dataset import load_dataset
 from predyn.rl.scenarios import make_scenario_env, scenario_from_reference
 
@@ -33,7 +34,7 @@ def ground_report(task: str, reference: str) -> list[str]:
     deepest: dict[str, tuple[float, float]] = {}
     heights: dict[str, list[float]] = {n: [] for n in env.area_names}
     tilts: dict[str, list[float]] = {n: [] for n in env.area_names}
-    flat = {n: n.endswith(("_sole", "_toe")) for n in env.area_names}
+    flat = {n: n.endswith(FLAT_AREA_SUFFIXES) for n in env.area_names}  # as the solver has them
     for k, t in enumerate(ref.times):
         d.qpos[:] = ref.qpos[k]
         mujoco.mj_forward(m, d)
