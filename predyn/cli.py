@@ -30,7 +30,13 @@ from predyn.envs.human.avatar import (
 )
 from predyn.envs.human.rifle import RIFLES, InvalidRifle, Rifle
 from predyn.rl.cli import add_subcommands as add_rl_subcommands
-from predyn.rl.cli import nonnegative_float, nonnegative_int, positive_int, share
+from predyn.rl.cli import (
+    interval_contact_refused,
+    nonnegative_float,
+    nonnegative_int,
+    positive_int,
+    share,
+)
 
 
 def _add_avatar_arguments(parser: argparse.ArgumentParser) -> None:
@@ -190,11 +196,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     except InvalidGuess as err:
         print(f"predyn solve: error: --guess: {err}", file=sys.stderr)
         return 2
-    if args.interval_contact and args.interval_points < 1:
-        print(
-            "predyn solve: error: --interval-contact needs --interval-points 1 or more",
-            file=sys.stderr,
-        )
+    if interval_contact_refused("solve", args):
         return 2
     avatar, rifle = _avatar_and_rifle(args)
     config = SolverConfig(

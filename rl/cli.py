@@ -93,6 +93,17 @@ def _setting(value: str) -> tuple[str, Any]:
 
 
 # --------------------------------------------------------------------------- commands
+def interval_contact_refused(command: str, args: argparse.Namespace) -> bool:
+    """Whether ``--interval-contact`` came without interval points (said on stderr)."""
+    if args.interval_contact and not args.interval_points:
+        print(
+            f"predyn {command}: error: --interval-contact needs --interval-points 1 or more",
+            file=sys.stderr,
+        )
+        return True
+    return False
+
+
 def dataset_solver_options(args: argparse.Namespace) -> dict[str, Any]:
     """The solver options ``predyn dataset`` was given (those left out keep their defaults)."""
     flags = {
@@ -113,11 +124,7 @@ def dataset_solver_options(args: argparse.Namespace) -> dict[str, Any]:
 def _cmd_dataset(args: argparse.Namespace) -> int:
     from predyn.rl.dataset import InvalidDataset, build_dataset, plan_samples
 
-    if args.interval_contact and not args.interval_points:
-        print(
-            "predyn dataset: error: --interval-contact needs --interval-points 1 or more",
-            file=sys.stderr,
-        )
+    if interval_contact_refused("dataset", args):
         return 2
     task = TASKS[args.task]
     centre = task.default_target
