@@ -153,10 +153,9 @@ class SolverConfig:
     """At the interval points, an area down at both ends of the interval stays down too: on
     the ground, flat if it is flat, and in place, each within ``CONTACT_SLIP_TOLERANCE``
     (:meth:`PredictiveProblem._contact_constraints`); nothing without interval points.
-    Without it the spline moves the areas
-    freely between the nodes: the kneel's standing foot rose 4.2 mm and sank 4.7 mm between
-    them and tilted 0.84 deg, where a simulated foot lifts off or rolls onto an edge
-    (``benchmarks/reference_ground.py``)."""
+    Without it the spline moves the areas freely between the nodes: the kneel's standing foot
+    rose 4.2 mm and sank 4.7 mm between them and tilted 0.84 deg (target 8, -3, 0.95), where a
+    simulated foot lifts off or rolls onto an edge (``benchmarks/reference_ground.py``)."""
     swing_clearance_m: float = 0.0
     """Least height of a lifted contact site, m: a ground site that an area of the task's
     schedule holds at some node (a foot's corners, a knee) stays this far above the ground
