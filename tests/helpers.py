@@ -1,15 +1,18 @@
 """Test helpers shared by several modules.
 
 Pinocchio's inverse dynamics with contact wrenches; a decision vector's motion as a solution;
-the solver's contact rows of one area at one node.
+the solver's contact rows of one area at one node; every row's values by label at a shaken
+motion; MuJoCo's kinematics at the solver's coordinates.
 """
 
 from __future__ import annotations
 
 import casadi as ca
+import mujoco
 import numpy as np
 import pinocchio as pin
 
+from predyn.optim.dynamics import N_BASE, qpos_from_coordinates
 from predyn.optim.export import world_areas
 from predyn.optim.solve import _solution
 
@@ -63,3 +66,33 @@ def contact_rows(problem, x, node, area):
     order = [(k, b) for k in range(problem.grid.n_nodes) for b in np.flatnonzero(problem.active[k])]
     j = order.index((node, problem.area_names.index(area)))
     return values[j * per_area : (j + 1) * per_area]
+
+
+def rows_by_label(problem, x):
+    """Every constraint's values at ``x``, and its lower and upper bounds, by label."""
+    g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
+    starts = np.cumsum([0] + [c.g.shape[0] for c in problem.constraints])
+    return {
+        c.label: (g.ravel()[a:b], problem.lbg[a:b], problem.ubg[a:b])
+        for c, a, b in zip(problem.constraints, starts[:-1], starts[1:], strict=True)
+    }
+
+
+def shaken_motion(problem, seed=0):
+    """A guess from standing to standing, its joints and wrenches shaken (any x will do: the
+    rows are an identity of the dynamics, not of a solution)."""
+    rng = np.random.default_rng(seed)
+    x = problem.initial_guess(problem.human.standing_qpos())
+    control, wrench = (v.copy() for v in problem.unpack(x))
+    control[:, N_BASE:] += rng.uniform(-0.2, 0.2, control[:, N_BASE:].shape)
+    wrench += rng.normal(0.0, 1.0, wrench.shape)
+    x = problem.pack(control, wrench)
+    return np.clip(x, problem.lbx, problem.ubx)  # areas off the ground carry nothing
+
+
+def mujoco_kinematics(problem, q):
+    """MuJoCo's kinematics at the solver's coordinates ``q``."""
+    d = mujoco.MjData(problem.human.mj_model)
+    d.qpos[:] = qpos_from_coordinates(q, problem.base)
+    mujoco.mj_kinematics(problem.human.mj_model, d)
+    return d

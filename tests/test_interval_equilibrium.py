@@ -3,11 +3,15 @@
 those times; the lifted sites' clearance (``SolverConfig.swing_clearance_m``); and the
 reference's wrenches between the nodes."""
 
-import casadi as ca
-import mujoco
 import numpy as np
 import pytest
-from helpers import pinocchio_torques, solution_at
+from helpers import (
+    mujoco_kinematics,
+    pinocchio_torques,
+    rows_by_label,
+    shaken_motion,
+    solution_at,
+)
 
 from predyn.envs.human.contact_areas import GROUND_SITES
 from predyn.envs.human.model import HumanModel
@@ -33,16 +37,6 @@ def kneel(human):
     return PredictiveProblem(human, KNEEL, np.array(KNEEL.default_target), config)
 
 
-def _rows(problem, x):
-    """Every constraint's values at ``x``, and its lower and upper bounds, by label."""
-    g = np.asarray(ca.Function("g", [problem.x, problem.p], [problem.g])(x, problem.target))
-    starts = np.cumsum([0] + [c.g.shape[0] for c in problem.constraints])
-    return {
-        c.label: (g.ravel()[a:b], problem.lbg[a:b], problem.ubg[a:b])
-        for c, a, b in zip(problem.constraints, starts[:-1], starts[1:], strict=True)
-    }
-
-
 def _held(problem, k):
     """The ground sites an area down at node ``k`` holds: a knee's own site, or a corner of
     a foot on a flat area of the same body, within 1 mm of its plane (MuJoCo's sites)."""
@@ -56,18 +50,6 @@ def _held(problem, k):
             if area.name == name or (m.body(area.body).id == site.bodyid[0] and in_plane):
                 held.add(name)
     return held
-
-
-def _some_motion(problem, seed=0):
-    """A guess from standing to standing, its joints and wrenches shaken (any x will do: the
-    rows are an identity of the dynamics, not of a solution)."""
-    rng = np.random.default_rng(seed)
-    x = problem.initial_guess(problem.human.standing_qpos())
-    control, wrench = (v.copy() for v in problem.unpack(x))
-    control[:, N_BASE:] += rng.uniform(-0.2, 0.2, control[:, N_BASE:].shape)
-    wrench += rng.normal(0.0, 1.0, wrench.shape)
-    x = problem.pack(control, wrench)
-    return np.clip(x, problem.lbx, problem.ubx)  # areas off the ground carry nothing
 
 
 def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel):
@@ -92,8 +74,8 @@ def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel
     # (the node rows of the lifted sites are in both, with other bounds) and those areas'.
     extra = problem.g.shape[0] - plain.g.shape[0]
     assert extra == 2 * (problem.nv * (grid.n_nodes - 1) + ground + contact)
-    x = _some_motion(problem)
-    by_label = _rows(problem, x)
+    x = shaken_motion(problem)
+    by_label = rows_by_label(problem, x)
     control, wrench = problem.unpack(x)
     lo, hi = human.mj_model.actuator_ctrlrange.T
     landing, checked = 0, 0
@@ -135,7 +117,7 @@ def test_the_rows_are_pinocchios_inverse_dynamics_between_the_nodes(human, kneel
 
 def test_the_reference_puts_no_wrench_on_an_area_down_at_one_node_only(kneel):
     problem = kneel
-    sol = solution_at(problem, _some_motion(problem, seed=1))
+    sol = solution_at(problem, shaken_motion(problem, seed=1))
     dense, _ = dense_motion(problem, sol, contact_figures(problem, sol))
     nodes = problem.grid.times
     k = np.clip(np.searchsorted(nodes, dense.times, side="right") - 1, 0, len(nodes) - 2)
@@ -147,16 +129,8 @@ def test_the_reference_puts_no_wrench_on_an_area_down_at_one_node_only(kneel):
         assert np.any(dense.wrenches[i][down] != 0.0)
 
 
-def _kinematics(problem, q):
-    """MuJoCo's kinematics at the solver's coordinates ``q``."""
-    d = mujoco.MjData(problem.human.mj_model)
-    d.qpos[:] = qpos_from_coordinates(q, problem.base)
-    mujoco.mj_kinematics(problem.human.mj_model, d)
-    return d
-
-
 def _site_heights(problem, q):
-    d = _kinematics(problem, q)
+    d = mujoco_kinematics(problem, q)
     return {name: float(d.site(name).xpos[2]) for name in GROUND_SITES}
 
 
@@ -165,8 +139,8 @@ def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
     schedule holds somewhere, the swing clearance times the time since it lifted or until
     it lands (as shares of the interval; 1 if held at neither node), else the ground."""
     problem, grid = kneel, kneel.grid
-    rows = _rows(problem, _some_motion(problem, seed=2))
-    control, _ = problem.unpack(_some_motion(problem, seed=2))
+    rows = rows_by_label(problem, shaken_motion(problem, seed=2))
+    control, _ = problem.unpack(shaken_motion(problem, seed=2))
     held = [_held(problem, k) for k in range(grid.n_nodes)]
     ever = set().union(*held)
     kinds = set()
@@ -197,7 +171,7 @@ def test_the_ground_rows_between_the_nodes_are_mujocos_site_heights(kneel):
 
 def _area_poses(problem, q):
     """MuJoCo's world position and rotation of every contact area's site at coordinates q."""
-    d = _kinematics(problem, q)
+    d = mujoco_kinematics(problem, q)
     sites = {a: d.site(f"{a}_area") for a in problem.area_names}
     return {a: (site.xpos.copy(), site.xmat.copy()) for a, site in sites.items()}
 
@@ -208,8 +182,8 @@ def test_an_area_down_at_both_nodes_stays_down_between_them(kneel):
     down), each row within the slip tolerance; MuJoCo's sites give the same values. Without
     these rows the solved kneel's standing foot rose 3.5 mm and sank 4.1 mm between nodes."""
     problem, grid = kneel, kneel.grid
-    x = _some_motion(problem, seed=3)
-    rows = _rows(problem, x)
+    x = shaken_motion(problem, seed=3)
+    rows = rows_by_label(problem, x)
     control, _ = problem.unpack(x)
     node_poses = [
         _area_poses(problem, grid.basis(grid.times[[k]])[0] @ control) for k in range(grid.n_nodes)
@@ -275,9 +249,9 @@ def test_a_lifted_site_keeps_the_clearance_at_the_nodes(human, kneel):
     plain = PredictiveProblem(
         human, KNEEL, np.array(KNEEL.default_target), SolverConfig(**GRID, interval_points=2)
     )
-    x = _some_motion(problem, seed=3)
-    values, lower, _ = _rows(problem, x)["no ground penetration"]
-    plain_values, plain_lower, _ = _rows(plain, x)["no ground penetration"]
+    x = shaken_motion(problem, seed=3)
+    values, lower, _ = rows_by_label(problem, x)["no ground penetration"]
+    plain_values, plain_lower, _ = rows_by_label(plain, x)["no ground penetration"]
     np.testing.assert_array_equal(values, plain_values)
     np.testing.assert_array_equal(plain_lower, 0.0)
     held = [_held(problem, k) for k in range(grid.n_nodes)]
