@@ -322,3 +322,116 @@ class ClearanceTask(Task):
         """Largest shortfall of a scaled clearance below ``margin`` (0 when all are apart)."""
         clear, _ = self._values(model, data)
         return float(max(0.0, float(np.max(self.margin - clear, initial=0.0))))
+
+
+GROUND_SHAPE_KINDS: dict[int, str] = {
+    int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
+    int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
+    int(mujoco.mjtGeom.mjGEOM_BOX): "box",
+    int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "ellipsoid",
+}
+
+
+@dataclass(frozen=True)
+class GroundShape:
+    """One collision geom of the simulator, held above the ground by its lowest points.
+
+    ``points`` are body points that place the geom: a sphere's centre; a capsule's two segment
+    ends; a box's or an ellipsoid's centre and the tips of its three semi-axes. From their
+    world heights :meth:`heights` gives rows that are all ``>= 0`` exactly when no point of the
+    geom is below the ground plane ``z = 0``: a sphere's centre height less its radius; each
+    end of a capsule less its radius; a box's eight corners; an ellipsoid's lowest point,
+    ``z_c - sqrt(sum_i (z_i - z_c)^2)`` (its support function in ``-z``).
+    """
+
+    geom: str
+    body: str
+    kind: str
+    points: tuple[BodyPoint, ...]
+    radius: float = 0.0
+
+    def heights(self, z: Sequence[Any]) -> Any:
+        """The rows (a column) from the world heights of :attr:`points`, in their order."""
+        if self.kind == "sphere":
+            return ca.vertcat(z[0] - self.radius)
+        if self.kind == "capsule":
+            return ca.vertcat(z[0] - self.radius, z[1] - self.radius)
+        c, tips = z[0], [z[i] - z[0] for i in (1, 2, 3)]
+        if self.kind == "ellipsoid":
+            return ca.vertcat(c - ca.sqrt(sum(t**2 for t in tips)))
+        return ca.vertcat(
+            *[
+                c + su * tips[0] + sv * tips[1] + sw * tips[2]
+                for su in (-1, 1)
+                for sv in (-1, 1)
+                for sw in (-1, 1)
+            ]
+        )
+
+
+def ground_shapes(model: mujoco.MjModel) -> tuple[GroundShape, ...]:
+    """Every geom on a body (not the world's ground), as a :class:`GroundShape`."""
+    shapes = []
+    for g in range(model.ngeom):
+        body_id = int(model.geom_bodyid[g])
+        if body_id == 0:
+            continue
+        kind = int(model.geom_type[g])
+        if kind not in GROUND_SHAPE_KINDS:
+            raise InvalidCollisionGroup(
+                f"geom {model.geom(g).name!r} of type {mujoco.mjtGeom(kind).name} has no "
+                "lowest point"
+            )
+        body = model.body(body_id).name
+        size = np.asarray(model.geom_size[g], dtype=float)
+        pos = np.asarray(model.geom_pos[g], dtype=float)
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+        axes = rot.reshape(3, 3)
+        name = GROUND_SHAPE_KINDS[kind]
+        if name == "sphere":
+            points, radius = [pos], float(size[0])
+        elif name == "capsule":
+            points = [pos - size[1] * axes[:, 2], pos + size[1] * axes[:, 2]]
+            radius = float(size[0])
+        else:
+            points, radius = [pos, *(pos + size[i] * axes[:, i] for i in range(3))], 0.0
+        shapes.append(
+            GroundShape(
+                model.geom(g).name, body, name, tuple((body, vec3(p)) for p in points), radius
+            )
+        )
+    return tuple(shapes)
+
+
+def _surface_distance(model: mujoco.MjModel, geom: int, point: NDArray[np.float64]) -> float:
+    """How far a point of the geom's body frame lies from the geom's surface (0 on it), m."""
+    rot = np.empty(9)
+    mujoco.mju_quat2Mat(rot, model.geom_quat[geom])
+    local = rot.reshape(3, 3).T @ (point - model.geom_pos[geom])
+    size = np.asarray(model.geom_size[geom], dtype=float)
+    kind = GROUND_SHAPE_KINDS.get(int(model.geom_type[geom]))
+    if kind == "sphere":
+        return abs(float(np.linalg.norm(local)) - size[0])
+    if kind == "capsule":
+        axial = np.clip(local[2], -size[1], size[1])
+        return abs(float(np.linalg.norm(local - [0.0, 0.0, axial])) - size[0])
+    if kind == "box":
+        outside = np.abs(local) - size
+        inside = min(float(np.max(outside)), 0.0)
+        return abs(float(np.linalg.norm(np.maximum(outside, 0.0))) + inside)
+    if kind == "ellipsoid":  # along the ray from the centre: exact on the axes, close elsewhere
+        scaled = float(np.linalg.norm(local / size))
+        return abs(scaled - 1.0) * float(np.linalg.norm(local)) / max(scaled, 1e-12)
+    return float("inf")
+
+
+def site_shape(model: mujoco.MjModel, site: str) -> str:
+    """The geom a site lies on: of its body's geoms, the one with the nearest surface."""
+    site_id = model.site(site).id
+    body_id = int(model.site_bodyid[site_id])
+    point = np.asarray(model.site_pos[site_id], dtype=float)
+    geoms = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body_id]
+    if not geoms:
+        raise InvalidCollisionGroup(f"site {site!r} is on a body with no geom")
+    return str(model.geom(min(geoms, key=lambda g: _surface_distance(model, g, point))).name)

@@ -48,7 +48,7 @@ from predyn.envs.human.model import HumanModel
 from predyn.envs.human.skeleton import build_body_plan
 from predyn.envs.tasks import TaskSpec
 from predyn.optim.bspline import SplineGrid
-from predyn.optim.collision import CollisionPairs
+from predyn.optim.collision import CollisionPairs, GroundShape, ground_shapes, site_shape
 from predyn.optim.dynamics import (
     N_BASE,
     SymbolicDynamics,
@@ -156,6 +156,14 @@ class SolverConfig:
     Without it the spline moves the areas freely between the nodes: the kneel's standing foot
     rose 4.2 mm and sank 4.7 mm between them and tilted 0.84 deg (target 8, -3, 0.95), where a
     simulated foot lifts off or rolls onto an edge (``benchmarks/reference_ground.py``)."""
+    ground_shapes: bool = False
+    """Every collision shape of the human and the rifle (the simulator's geoms) stays above the
+    ground at the nodes and the interval points, by its lowest points
+    (:class:`~predyn.optim.collision.GroundShape`), but the shapes an area down lies on
+    (:meth:`PredictiveProblem.free_shapes`). Without it only the ground sites keep the
+    ground (``GROUND_SITES``, 21 points): going prone put the left hand 57 mm, the toes 38 mm
+    and the rifle 34 mm into it (``benchmarks/reference_ground.py``), where the simulator
+    pushes them out."""
     swing_clearance_m: float = 0.0
     """Least height of a lifted contact site, m: a ground site that an area of the task's
     schedule holds at some node (a foot's corners, a knee) stays this far above the ground
@@ -371,7 +379,12 @@ class PredictiveProblem:
             if cfg.collision_avoidance
             else CollisionPairs((), ())
         )
-        points = self.collisions.body_points()
+        self.ground_shapes = ground_shapes(model) if cfg.ground_shapes else ()
+        self.area_shapes = tuple(site_shape(model, site) for site in area_sites)
+        """The geom each area lies on (:func:`~predyn.optim.collision.site_shape`)."""
+        shape_points = [p for shape in self.ground_shapes for p in shape.points]
+        points = tuple(dict.fromkeys((*self.collisions.body_points(), *shape_points)))
+        self._point_column = {p: i for i, p in enumerate(points)}
         level = self.level_areas
         node_fns = {
             a: d.node_function(area_sites, regular, points, level) for a, d in self.dyns.items()
@@ -390,9 +403,12 @@ class PredictiveProblem:
             names = final if k == n_nodes - 1 else regular
             node_fn = final_fn if k == n_nodes - 1 else node_fns[self.node_attachment[k]]
             tau, pos, rot, world_points, world_wrench = node_fn(q, qd, qdd, local)
-            if points and not (k == 0 and self._start_fixed):
-                constraints.append(self._clearance(f"node {k}", points, world_points))
-            if points and k < n_nodes - 1 and self._dense_check(k):
+            if not (k == 0 and self._start_fixed):
+                if self.collisions.pairs:
+                    constraints.append(self._clearance(f"node {k}", points, world_points))
+                if self.ground_shapes:
+                    constraints.append(self._shape_rows(f"node {k}", k, 0.0, world_points))
+            if self.collisions.pairs and k < n_nodes - 1 and self._dense_check(k):
                 # Midway to the next node as well, where collisions are likely (sec. 6.10).
                 t_mid = 0.5 * (grid.times[k] + grid.times[k + 1])
                 q_mid = (ca.DM(grid.basis(np.array([t_mid]))) @ control).T
@@ -526,8 +542,10 @@ class PredictiveProblem:
                     local = ca.reshape(w, 6, n_areas) * scale_w
                 else:
                     local = ca.SX.zeros(6, 1)
-                tau, pos, rot, *_ = node_fn(q, qd, qdd, local)
+                tau, pos, rot, world_points, _ = node_fn(q, qd, qdd, local)
                 poses[k].append(_site_poses(self._regular_sites, pos, rot))
+                if self.ground_shapes:
+                    rows.append(self._shape_rows(at, k, s, world_points))
                 rows.append(Constraint(f"base equilibrium, {at}", tau[:N_BASE] / scale, zero, zero))
                 if self.config.torque_limits:
                     rows.append(
@@ -807,6 +825,33 @@ class PredictiveProblem:
             else:
                 out[name] = clearance
         return out
+
+    def free_shapes(self, k: int, s: float = 0.0) -> tuple[GroundShape, ...]:
+        """The ground shapes kept above the ground at node ``k`` or ``s`` into its interval.
+
+        All but those an area lies on (:attr:`area_shapes`) while it is down: at the node, or
+        inside the interval at either of its nodes (where it lands or lifts, its ground sites'
+        floors hold it instead, :meth:`ground_floors`).
+        """
+        down = self.active[k] | (self.active[k + 1] if s > 0.0 else False)
+        carried = {shape for shape, on in zip(self.area_shapes, down, strict=True) if on}
+        return tuple(shape for shape in self.ground_shapes if shape.geom not in carried)
+
+    def _shape_rows(self, where: str, k: int, s: float, world_points: Any) -> Constraint:
+        """The lowest points of :meth:`free_shapes` at or above the ground."""
+        column = self._point_column
+        rows = ca.vertcat(
+            *[
+                shape.heights([world_points[2, column[p]] for p in shape.points])
+                for shape in self.free_shapes(k, s)
+            ]
+        )
+        return Constraint(
+            f"shapes above the ground, {where}",
+            rows,
+            np.zeros(rows.shape[0]),
+            np.full(rows.shape[0], np.inf),
+        )
 
     def _ground_constraints(self) -> list[Constraint]:
         """Sites at or above their floors (:meth:`ground_floors`) but where an area holds them.

@@ -208,6 +208,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         hessian_threads=args.hessian_threads,
         interval_points=args.interval_points,
         interval_contact=args.interval_contact,
+        ground_shapes=args.ground_shapes,
         swing_clearance_m=args.swing_clearance,
         cop_margin=args.cop_margin,
     )
@@ -343,6 +344,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="at the interval points, the areas down at both nodes stay down too: on the "
         "ground, flat, in place, within 1 mm (needs --interval-points)",
+    )
+    p.add_argument(
+        "--ground-shapes",
+        action="store_true",
+        help="every collision shape of the human and the rifle stays above the ground at the "
+        "nodes and interval points, but those an area down lies on (default: only the ground "
+        "sites: the foot corners, knees, elbows, hands, rifle ends, head, hips, shoulders)",
     )
     p.add_argument(
         "--swing-clearance",

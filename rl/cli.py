@@ -112,6 +112,7 @@ def dataset_solver_options(args: argparse.Namespace) -> dict[str, Any]:
         "hessian_threads": args.hessian_threads,
         "interval_points": args.interval_points,
         "interval_contact": args.interval_contact or None,
+        "ground_shapes": args.ground_shapes or None,
         "swing_clearance_m": args.swing_clearance,
         "mu": args.mu,
         "cop_margin": args.cop_margin,
@@ -285,6 +286,11 @@ def add_subcommands(subparsers: Any) -> None:
         action="store_true",
         help="at the interval points, the areas down at both nodes stay down too (needs "
         "--interval-points)",
+    )
+    p.add_argument(
+        "--ground-shapes",
+        action="store_true",
+        help="every collision shape stays above the ground, but those an area down lies on",
     )
     p.add_argument(
         "--swing-clearance",

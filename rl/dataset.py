@@ -52,6 +52,7 @@ SOLVER_OPTIONS = (
     "n_control",
     "interval_points",
     "interval_contact",
+    "ground_shapes",
     "swing_clearance_m",
     "cop_margin",
     "max_iter",
