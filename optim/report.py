@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -139,6 +140,7 @@ def build_report(
         "contact": problem.config.contact,
         "azimuth_deg": problem.config.azimuth_deg,
         "mu": problem.config.mu,
+        "solver_options": dataclasses.asdict(problem.config),
         "nodes": int(problem.grid.n_nodes),
         "control_points": int(problem.grid.n_control),
         "armor": list(problem.human.avatar.armor),
@@ -254,6 +256,7 @@ def chain_report(
         "parts_solved": len(parts),
         "parts": [{"name": p.task.name, **report} for p, _, report in parts],
         "contact": problem.config.contact,
+        "solver_options": dataclasses.asdict(problem.config),
         "stock_length_m": problem.human.rifle.stock_length,
     }
 

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
 import numpy as np
 import pytest
+from conftest import COARSE_SOLVER
 
 from predyn.envs.reference import load_reference
+from predyn.optim.problem import SolverConfig
 from predyn.rl.dataset import (
     InvalidDataset,
     build_dataset,
@@ -66,6 +69,9 @@ def test_neighbours_warm_start_each_other(aim_dataset):
         reference = load_reference(s.reference)
         np.testing.assert_allclose(reference.target, s.target)
         assert s.report["aim_error_deg"] < 0.05 and s.report["wall_seconds"] > 0
+        options = s.report["solver_options"]  # every option of the solve, given or default
+        assert set(options) == {f.name for f in dataclasses.fields(SolverConfig)}
+        assert {k: options[k] for k in COARSE_SOLVER} == COARSE_SOLVER
     manifest = json.loads((aim_dataset / "manifest.json").read_text())
     assert manifest["task"] == "aim" and len(manifest["samples"]) == 2
     assert all(v["success"] for v in manifest["status"].values())
