@@ -404,34 +404,19 @@ def ground_shapes(model: mujoco.MjModel) -> tuple[GroundShape, ...]:
     return tuple(shapes)
 
 
-def _surface_distance(model: mujoco.MjModel, geom: int, point: NDArray[np.float64]) -> float:
-    """How far a point of the geom's body frame lies from the geom's surface (0 on it), m."""
-    rot = np.empty(9)
-    mujoco.mju_quat2Mat(rot, model.geom_quat[geom])
-    local = rot.reshape(3, 3).T @ (point - model.geom_pos[geom])
-    size = np.asarray(model.geom_size[geom], dtype=float)
-    kind = GROUND_SHAPE_KINDS.get(int(model.geom_type[geom]))
-    if kind == "sphere":
-        return abs(float(np.linalg.norm(local)) - size[0])
-    if kind == "capsule":
-        axial = np.clip(local[2], -size[1], size[1])
-        return abs(float(np.linalg.norm(local - [0.0, 0.0, axial])) - size[0])
-    if kind == "box":
-        outside = np.abs(local) - size
-        inside = min(float(np.max(outside)), 0.0)
-        return abs(float(np.linalg.norm(np.maximum(outside, 0.0))) + inside)
-    if kind == "ellipsoid":  # along the ray from the centre: exact on the axes, close elsewhere
-        scaled = float(np.linalg.norm(local / size))
-        return abs(scaled - 1.0) * float(np.linalg.norm(local)) / max(scaled, 1e-12)
-    return float("inf")
+def carried_shapes(model: mujoco.MjModel, body: str) -> frozenset[str]:
+    """The geoms a contact area on ``body`` leaves to the contact rows while it is down.
 
-
-def site_shape(model: mujoco.MjModel, site: str) -> str:
-    """The geom a site lies on: of its body's geoms, the one with the nearest surface."""
-    site_id = model.site(site).id
-    body_id = int(model.site_bodyid[site_id])
-    point = np.asarray(model.site_pos[site_id], dtype=float)
-    geoms = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body_id]
-    if not geoms:
-        raise InvalidCollisionGroup(f"site {site!r} is on a body with no geom")
-    return str(model.geom(min(geoms, key=lambda g: _surface_distance(model, g, point))).name)
+    The body's own geoms, and those of its parent where the body turns about a joint: an
+    elbow area lies on the forearm, but with the elbow bent the upper arm's capsule reaches
+    7.7 mm lower (measured on going prone), so the area could not come down if the upper arm
+    kept the ground. A welded body (the rifle on its hand) leaves only its own.
+    """
+    body_id = model.body(body).id
+    bodies = {body_id}
+    parent = int(model.body_parentid[body_id])
+    if parent != 0 and int(model.body_jntnum[body_id]) > 0:
+        bodies.add(parent)
+    return frozenset(
+        str(model.geom(g).name) for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
+    )

@@ -48,7 +48,7 @@ from predyn.envs.human.model import HumanModel
 from predyn.envs.human.skeleton import build_body_plan
 from predyn.envs.tasks import TaskSpec
 from predyn.optim.bspline import SplineGrid
-from predyn.optim.collision import CollisionPairs, GroundShape, ground_shapes, site_shape
+from predyn.optim.collision import CollisionPairs, GroundShape, carried_shapes, ground_shapes
 from predyn.optim.dynamics import (
     N_BASE,
     SymbolicDynamics,
@@ -159,8 +159,8 @@ class SolverConfig:
     ground_shapes: bool = False
     """Every collision shape of the human and the rifle (the simulator's geoms) stays above the
     ground at the nodes and the interval points, by its lowest points
-    (:class:`~predyn.optim.collision.GroundShape`), but the shapes an area down lies on
-    (:meth:`PredictiveProblem.free_shapes`). Without it only the ground sites keep the
+    (:class:`~predyn.optim.collision.GroundShape`), but the shapes an area down leaves to its
+    contact rows (:meth:`PredictiveProblem.free_shapes`). Without it only the ground sites keep the
     ground (``GROUND_SITES``, 21 points): going prone put the left hand 57 mm, the toes 38 mm
     and the rifle 34 mm into it (``benchmarks/reference_ground.py``), where the simulator
     pushes them out."""
@@ -380,8 +380,9 @@ class PredictiveProblem:
             else CollisionPairs((), ())
         )
         self.ground_shapes = ground_shapes(model) if cfg.ground_shapes else ()
-        self.area_shapes = tuple(site_shape(model, site) for site in area_sites)
-        """The geom each area lies on (:func:`~predyn.optim.collision.site_shape`)."""
+        self.area_shapes = tuple(carried_shapes(model, a.body) for a in self.body_areas)
+        """The geoms each area down leaves to its contact rows
+        (:func:`~predyn.optim.collision.carried_shapes`)."""
         shape_points = [p for shape in self.ground_shapes for p in shape.points]
         points = tuple(dict.fromkeys((*self.collisions.body_points(), *shape_points)))
         self._point_column = {p: i for i, p in enumerate(points)}
@@ -829,12 +830,13 @@ class PredictiveProblem:
     def free_shapes(self, k: int, s: float = 0.0) -> tuple[GroundShape, ...]:
         """The ground shapes kept above the ground at node ``k`` or ``s`` into its interval.
 
-        All but those an area lies on (:attr:`area_shapes`) while it is down: at the node, or
-        inside the interval at either of its nodes (where it lands or lifts, its ground sites'
-        floors hold it instead, :meth:`ground_floors`).
+        All but those of the areas down (:attr:`area_shapes`): at the node, or inside the
+        interval at either of its nodes (where it lands or lifts, its ground sites' floors hold
+        it instead, :meth:`ground_floors`).
         """
         down = self.active[k] | (self.active[k + 1] if s > 0.0 else False)
-        carried = {shape for shape, on in zip(self.area_shapes, down, strict=True) if on}
+        areas = zip(self.area_shapes, down, strict=True)
+        carried = set().union(*(shapes for shapes, on in areas if on))
         return tuple(shape for shape in self.ground_shapes if shape.geom not in carried)
 
     def _shape_rows(self, where: str, k: int, s: float, world_points: Any) -> Constraint:

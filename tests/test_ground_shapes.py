@@ -1,7 +1,7 @@
 """The collision shapes kept above the ground (``SolverConfig.ground_shapes``): each shape's
 lowest point against MuJoCo's distance from its geom to the ground plane and against points
-sampled on its surface; the areas' shapes; the solver's rows against MuJoCo's geoms at the
-nodes and between them."""
+sampled on its surface; the shapes an area down carries; the solver's rows against MuJoCo's
+geoms at the nodes and between them."""
 
 import casadi as ca
 import mujoco
@@ -11,7 +11,7 @@ from helpers import mujoco_kinematics, rows_by_label, shaken_motion
 
 from predyn.envs.human.model import HumanModel
 from predyn.envs.tasks import KNEEL
-from predyn.optim.collision import ground_shapes, site_shape
+from predyn.optim.collision import carried_shapes, ground_shapes
 from predyn.optim.problem import PredictiveProblem, SolverConfig
 
 GRID = {"n_nodes": 6, "n_control": 6}
@@ -93,23 +93,19 @@ def test_no_point_of_a_shape_lies_below_its_lowest_point(human):
             assert z.min() - lowest < 5e-3, shape.geom
 
 
-def test_each_area_lies_on_a_shape_of_its_own_body(human):
+def test_an_area_carries_its_bodys_shapes_and_across_its_joint_its_parents(human):
     m = human.mj_model
     expected = {
-        "left_sole_area": "left_foot_box_0",
-        "left_heel_area": "left_foot_box_0",
-        "left_toe_area": "left_toes_box_0",
-        "right_knee_area": "right_shank_capsule_0",
-        "left_elbow_area": "left_forearm_capsule_0",
-        "right_palm_area": "right_hand_box_0",
-        "left_hip_area": "pelvis_ellipsoid_0",
-        "rifle_butt_area": "rifle_butt_stock",
+        "left_foot": {"left_foot_box_0", "left_shank_capsule_0"},
+        "right_toes": {"right_toes_box_0", "right_foot_box_0"},
+        "left_forearm": {"left_forearm_capsule_0", "left_upper_arm_capsule_0"},
+        "right_shank": {"right_shank_capsule_0", "right_thigh_capsule_0"},
+        "pelvis": {"pelvis_ellipsoid_0"},  # the root: no parent segment
     }
-    assert {site: site_shape(m, site) for site in expected} == expected
-    for i in range(m.nsite):
-        if m.site(i).name.endswith("_area"):
-            geom = m.geom(site_shape(m, m.site(i).name))
-            assert geom.bodyid[0] == m.site_bodyid[i]
+    assert {body: carried_shapes(m, body) for body in expected} == expected
+    rifle = carried_shapes(m, "rifle")  # welded to a hand: its own shapes only
+    body = m.body("rifle").id
+    assert rifle == {m.geom(g).name for g in range(m.ngeom) if m.geom_bodyid[g] == body}
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +116,7 @@ def kneel(human):
 
 def test_the_rows_are_mujocos_shapes_at_the_nodes_and_between_them(kneel):
     """Each free shape's rows give its lowest point in MuJoCo at the spline's posture, at the
-    nodes and at the interval points; the shapes left out are those an area down lies on (at
+    nodes and at the interval points; the shapes left out are those the areas down carry (at
     either node, between them)."""
     problem, grid = kneel, kneel.grid
     m = problem.human.mj_model
@@ -136,7 +132,7 @@ def test_the_rows_are_mujocos_shapes_at_the_nodes_and_between_them(kneel):
     times += [(k, 0.5, f"node {k} + 0.50") for k in range(grid.n_nodes - 1)]
     for k, s, at in times:
         down = problem.active[k] | (problem.active[k + 1] if s else False)
-        carried = {problem.area_shapes[a] for a in np.flatnonzero(down)}
+        carried = set().union(*(problem.area_shapes[a] for a in np.flatnonzero(down)))
         free = problem.free_shapes(k, s)
         assert {shape.geom for shape in free} == every - carried
         left_out |= carried
@@ -152,6 +148,8 @@ def test_the_rows_are_mujocos_shapes_at_the_nodes_and_between_them(kneel):
             i += n
         assert i == values.size
     assert {"left_foot_box_0", "right_shank_capsule_0"} <= left_out  # the kneel's supports
+    assert "right_thigh_capsule_0" in left_out  # across the kneeling knee's joint
+    assert "left_hand_box_0" not in left_out  # no hand comes down in the kneel
 
 
 def test_the_shapes_rows_are_an_option(human):
