@@ -405,12 +405,14 @@ def ground_shapes(model: mujoco.MjModel) -> tuple[GroundShape, ...]:
 
 
 def carried_shapes(model: mujoco.MjModel, body: str) -> frozenset[str]:
-    """The geoms a contact area on ``body`` leaves to the contact rows while it is down.
+    """The geoms a contact area on ``body`` carries while it is down.
 
-    The body's own geoms, and those of its parent where the body turns about a joint: an
-    elbow area lies on the forearm, but with the elbow bent the upper arm's capsule reaches
-    7.7 mm lower (measured on going prone), so the area could not come down if the upper arm
-    kept the ground. A welded body (the rifle on its hand) leaves only its own.
+    They touch the ground with it, and may reach a little into it (the solver's
+    ``CARRIED_SHAPE_DEPTH_M``): the body's own geoms, and those of its parent where the body
+    turns about a joint. An elbow area lies on the forearm, but with the elbow bent the upper
+    arm's capsule reaches 7.7 mm lower (measured on going prone), so the area could not come
+    down if the upper arm kept above the ground. A welded body (the rifle on its hand)
+    carries only its own.
     """
     body_id = model.body(body).id
     bodies = {body_id}

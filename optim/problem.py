@@ -98,6 +98,11 @@ ZMP_DISTANCE_EPS_M = 1e-4
 """ZMP method: smoothing length of the area-to-ZMP distances of the partition ratios, m."""
 SITE_IN_PLANE_M = 1e-9
 """A ground site this close to a flat area's plane (body frame) lies on the area."""
+CARRIED_SHAPE_DEPTH_M = 0.01
+"""How far into the ground the shapes an area down carries may reach
+(:attr:`SolverConfig.ground_shapes`), m: a knee rolling on its shin's capsule within the
+rounded areas' cone (measured 9.7 mm, going prone), the upper arm beside a bent elbow (7.7
+mm). A palm's hand box, tilted within the cone, had reached 52 mm into it."""
 
 
 def corner_offsets(size: Sequence[float]) -> list[NDArray[np.float64]]:
@@ -159,11 +164,11 @@ class SolverConfig:
     ground_shapes: bool = False
     """Every collision shape of the human and the rifle (the simulator's geoms) stays above the
     ground at the nodes and the interval points, by its lowest points
-    (:class:`~predyn.optim.collision.GroundShape`), but the shapes an area down leaves to its
-    contact rows (:meth:`PredictiveProblem.free_shapes`). Without it only the ground sites keep the
-    ground (``GROUND_SITES``, 21 points): going prone put the left hand 57 mm, the toes 38 mm
-    and the rifle 34 mm into it (``benchmarks/reference_ground.py``), where the simulator
-    pushes them out."""
+    (:class:`~predyn.optim.collision.GroundShape`); the shapes an area down carries reach at
+    most ``CARRIED_SHAPE_DEPTH_M`` into it (:meth:`PredictiveProblem.shape_floors`). Without it
+    only the ground sites keep the ground (``GROUND_SITES``, 21 points): going prone put the
+    left hand 57 mm, the toes 38 mm and the rifle 34 mm into it
+    (``benchmarks/reference_ground.py``), where the simulator pushes them out."""
     swing_clearance_m: float = 0.0
     """Least height of a lifted contact site, m: a ground site that an area of the task's
     schedule holds at some node (a foot's corners, a knee) stays this far above the ground
@@ -381,8 +386,7 @@ class PredictiveProblem:
         )
         self.ground_shapes = ground_shapes(model) if cfg.ground_shapes else ()
         self.area_shapes = tuple(carried_shapes(model, a.body) for a in self.body_areas)
-        """The geoms each area down leaves to its contact rows
-        (:func:`~predyn.optim.collision.carried_shapes`)."""
+        """The geoms each area down carries (:func:`~predyn.optim.collision.carried_shapes`)."""
         shape_points = [p for shape in self.ground_shapes for p in shape.points]
         points = tuple(dict.fromkeys((*self.collisions.body_points(), *shape_points)))
         self._point_column = {p: i for i, p in enumerate(points)}
@@ -827,32 +831,34 @@ class PredictiveProblem:
                 out[name] = clearance
         return out
 
-    def free_shapes(self, k: int, s: float = 0.0) -> tuple[GroundShape, ...]:
-        """The ground shapes kept above the ground at node ``k`` or ``s`` into its interval.
+    def shape_floors(self, k: int, s: float = 0.0) -> list[tuple[GroundShape, float]]:
+        """Each ground shape with the least height of its lowest point, at ``k`` or ``s`` on.
 
-        All but those of the areas down (:attr:`area_shapes`): at the node, or inside the
-        interval at either of its nodes (where it lands or lifts, its ground sites' floors hold
-        it instead, :meth:`ground_floors`).
+        At node ``k``, or the share ``s`` into its interval: the ground, but
+        ``-CARRIED_SHAPE_DEPTH_M`` for the shapes of the areas down (:attr:`area_shapes`), at
+        the node or at either node of the interval.
         """
         down = self.active[k] | (self.active[k + 1] if s > 0.0 else False)
         areas = zip(self.area_shapes, down, strict=True)
         carried = set().union(*(shapes for shapes, on in areas if on))
-        return tuple(shape for shape in self.ground_shapes if shape.geom not in carried)
+        return [
+            (shape, -CARRIED_SHAPE_DEPTH_M if shape.geom in carried else 0.0)
+            for shape in self.ground_shapes
+        ]
 
     def _shape_rows(self, where: str, k: int, s: float, world_points: Any) -> Constraint:
-        """The lowest points of :meth:`free_shapes` at or above the ground."""
+        """The lowest points of the ground shapes at or above their :meth:`shape_floors`."""
         column = self._point_column
-        rows = ca.vertcat(
-            *[
-                shape.heights([world_points[2, column[p]] for p in shape.points])
-                for shape in self.free_shapes(k, s)
-            ]
-        )
+        rows, floors = [], []
+        for shape, floor in self.shape_floors(k, s):
+            heights = shape.heights([world_points[2, column[p]] for p in shape.points])
+            rows.append(heights)
+            floors += [floor] * heights.shape[0]
         return Constraint(
             f"shapes above the ground, {where}",
-            rows,
-            np.zeros(rows.shape[0]),
-            np.full(rows.shape[0], np.inf),
+            ca.vertcat(*rows),
+            np.array(floors),
+            np.full(len(floors), np.inf),
         )
 
     def _ground_constraints(self) -> list[Constraint]:

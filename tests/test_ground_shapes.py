@@ -115,17 +115,16 @@ def kneel(human):
 
 
 def test_the_rows_are_mujocos_shapes_at_the_nodes_and_between_them(kneel):
-    """Each free shape's rows give its lowest point in MuJoCo at the spline's posture, at the
-    nodes and at the interval points; the shapes left out are those the areas down carry (at
-    either node, between them)."""
+    """Each shape's rows give its lowest point in MuJoCo at the spline's posture, at the nodes
+    and at the interval points; its floor is the ground, or 10 mm below it for the shapes the
+    areas down carry (at either node, between them)."""
     problem, grid = kneel, kneel.grid
     m = problem.human.mj_model
     x = shaken_motion(problem, seed=4)
     rows = rows_by_label(problem, x)
     control, _ = problem.unpack(x)
     ground, fromto = m.geom("ground").id, np.zeros(6)
-    every = {s.geom for s in problem.ground_shapes}
-    left_out = set()
+    ever_carried = set()
     first = int(problem._start_fixed)  # a given start's node 0 is constant: no rows
     assert f"shapes above the ground, node {first}" in rows
     times = [(k, 0.0, f"node {k}") for k in range(first, grid.n_nodes)]
@@ -133,23 +132,23 @@ def test_the_rows_are_mujocos_shapes_at_the_nodes_and_between_them(kneel):
     for k, s, at in times:
         down = problem.active[k] | (problem.active[k + 1] if s else False)
         carried = set().union(*(problem.area_shapes[a] for a in np.flatnonzero(down)))
-        free = problem.free_shapes(k, s)
-        assert {shape.geom for shape in free} == every - carried
-        left_out |= carried
+        ever_carried |= carried
         values, lower, upper = rows[f"shapes above the ground, {at}"]
-        assert np.all(lower == 0.0) and np.all(upper == np.inf)
+        assert np.all(upper == np.inf)
         t = grid.times[[k]] if s == 0.0 else (1 - s) * grid.times[[k]] + s * grid.times[[k + 1]]
         d = mujoco_kinematics(problem, grid.basis(t)[0] @ control)
         i = 0
-        for shape in free:
+        for shape in problem.ground_shapes:
             n = {"sphere": 1, "capsule": 2, "ellipsoid": 1, "box": 8}[shape.kind]
             distance = mujoco.mj_geomDistance(m, d, m.geom(shape.geom).id, ground, 10.0, fromto)
             assert values[i : i + n].min() == pytest.approx(distance, abs=1e-9), (at, shape.geom)
+            floor = -0.01 if shape.geom in carried else 0.0
+            np.testing.assert_array_equal(lower[i : i + n], floor)
             i += n
         assert i == values.size
-    assert {"left_foot_box_0", "right_shank_capsule_0"} <= left_out  # the kneel's supports
-    assert "right_thigh_capsule_0" in left_out  # across the kneeling knee's joint
-    assert "left_hand_box_0" not in left_out  # no hand comes down in the kneel
+    assert {"left_foot_box_0", "right_shank_capsule_0"} <= ever_carried  # the kneel's supports
+    assert "right_thigh_capsule_0" in ever_carried  # across the kneeling knee's joint
+    assert "left_hand_box_0" not in ever_carried  # no hand comes down in the kneel
 
 
 def test_the_shapes_rows_are_an_option(human):
