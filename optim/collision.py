@@ -110,6 +110,20 @@ def _spheres_along(
     return [Sphere(body, vec3(center + t * axis), radius) for t in offsets]
 
 
+def _geom_frame(
+    model: mujoco.MjModel, geom: int
+) -> tuple[str, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """A geom's body name, its sizes, and its centre and axes (columns) in the body frame."""
+    rot = np.empty(9)
+    mujoco.mju_quat2Mat(rot, model.geom_quat[geom])
+    return (
+        model.body(model.geom_bodyid[geom]).name,
+        np.asarray(model.geom_size[geom], dtype=float),
+        np.asarray(model.geom_pos[geom], dtype=float),
+        rot.reshape(3, 3),
+    )
+
+
 def geom_primitives(model: mujoco.MjModel, geom: int, as_spheres: bool) -> list[Primitive]:
     """The primitives of one MJCF geom, in its body's frame.
 
@@ -118,13 +132,8 @@ def geom_primitives(model: mujoco.MjModel, geom: int, as_spheres: bool) -> list[
     capsule stays a :class:`Capsule`, a box becomes a :class:`Plate` across its two longest
     axes with half its smallest size as half thickness, and an ellipsoid still becomes spheres.
     """
-    body = model.body(model.geom_bodyid[geom]).name
+    body, size, pos, axes = _geom_frame(model, geom)
     kind = int(model.geom_type[geom])
-    size = np.asarray(model.geom_size[geom], dtype=float)
-    pos = np.asarray(model.geom_pos[geom], dtype=float)
-    rot = np.empty(9)
-    mujoco.mju_quat2Mat(rot, model.geom_quat[geom])
-    axes = rot.reshape(3, 3)  # columns: the geom's axes in the body frame
     if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
         radius, half = float(size[0]), float(size[1])
         if as_spheres:
@@ -325,7 +334,6 @@ class ClearanceTask(Task):
 
 
 GROUND_SHAPE_KINDS: dict[int, str] = {
-    int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
     int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
     int(mujoco.mjtGeom.mjGEOM_BOX): "box",
     int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "ellipsoid",
@@ -336,11 +344,11 @@ GROUND_SHAPE_KINDS: dict[int, str] = {
 class GroundShape:
     """One collision geom of the simulator, held above the ground by its lowest points.
 
-    ``points`` are body points that place the geom: a sphere's centre; a capsule's two segment
-    ends; a box's or an ellipsoid's centre and the tips of its three semi-axes. From their
-    world heights :meth:`heights` gives rows that are all ``>= 0`` exactly when no point of the
-    geom is below the ground plane ``z = 0``: a sphere's centre height less its radius; each
-    end of a capsule less its radius; a box's eight corners; an ellipsoid's lowest point,
+    ``points`` are body points that place the geom: a capsule's two segment ends; a box's or
+    an ellipsoid's centre and the tips of its three semi-axes (the shapes the human's MJCF
+    uses). From their world heights :meth:`heights` gives rows that are all ``>= 0`` exactly
+    when no point of the geom is below the ground plane ``z = 0``: each end of a capsule less
+    its radius; a box's eight corners; an ellipsoid's lowest point,
     ``z_c - sqrt(sum_i (z_i - z_c)^2)`` (its support function in ``-z``).
     """
 
@@ -352,8 +360,6 @@ class GroundShape:
 
     def heights(self, z: Sequence[Any]) -> Any:
         """The rows (a column) from the world heights of :attr:`points`, in their order."""
-        if self.kind == "sphere":
-            return ca.vertcat(z[0] - self.radius)
         if self.kind == "capsule":
             return ca.vertcat(z[0] - self.radius, z[1] - self.radius)
         c, tips = z[0], [z[i] - z[0] for i in (1, 2, 3)]
@@ -382,16 +388,9 @@ def ground_shapes(model: mujoco.MjModel) -> tuple[GroundShape, ...]:
                 f"geom {model.geom(g).name!r} of type {mujoco.mjtGeom(kind).name} has no "
                 "lowest point"
             )
-        body = model.body(body_id).name
-        size = np.asarray(model.geom_size[g], dtype=float)
-        pos = np.asarray(model.geom_pos[g], dtype=float)
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
-        axes = rot.reshape(3, 3)
+        body, size, pos, axes = _geom_frame(model, g)
         name = GROUND_SHAPE_KINDS[kind]
-        if name == "sphere":
-            points, radius = [pos], float(size[0])
-        elif name == "capsule":
+        if name == "capsule":
             points = [pos - size[1] * axes[:, 2], pos + size[1] * axes[:, 2]]
             radius = float(size[0])
         else:

@@ -139,7 +139,7 @@ def test_the_rows_are_mujocos_shapes_at_the_nodes_and_between_them(kneel):
         d = mujoco_kinematics(problem, grid.basis(t)[0] @ control)
         i = 0
         for shape in problem.ground_shapes:
-            n = {"sphere": 1, "capsule": 2, "ellipsoid": 1, "box": 8}[shape.kind]
+            n = {"capsule": 2, "ellipsoid": 1, "box": 8}[shape.kind]
             distance = mujoco.mj_geomDistance(m, d, m.geom(shape.geom).id, ground, 10.0, fromto)
             assert values[i : i + n].min() == pytest.approx(distance, abs=1e-9), (at, shape.geom)
             floor = -0.01 if shape.geom in carried else 0.0
