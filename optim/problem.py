@@ -390,6 +390,7 @@ class PredictiveProblem:
         shape_points = [p for shape in self.ground_shapes for p in shape.points]
         points = tuple(dict.fromkeys((*self.collisions.body_points(), *shape_points)))
         self._point_column = {p: i for i, p in enumerate(points)}
+        """Each body point's column in a node function's world points."""
         level = self.level_areas
         node_fns = {
             a: d.node_function(area_sites, regular, points, level) for a, d in self.dyns.items()
@@ -410,7 +411,7 @@ class PredictiveProblem:
             tau, pos, rot, world_points, world_wrench = node_fn(q, qd, qdd, local)
             if not (k == 0 and self._start_fixed):
                 if self.collisions.pairs:
-                    constraints.append(self._clearance(f"node {k}", points, world_points))
+                    constraints.append(self._clearance(f"node {k}", world_points))
                 if self.ground_shapes:
                     constraints.append(self._shape_rows(f"node {k}", k, 0.0, world_points))
             if self.collisions.pairs and k < n_nodes - 1 and self._dense_check(k):
@@ -421,7 +422,7 @@ class PredictiveProblem:
                 _, _, _, mid_points, _ = node_fns[self.node_attachment[k]](
                     q_mid, zero, zero, sym.zeros(6, max(n_areas, 1))
                 )
-                constraints.append(self._clearance(f"after node {k}", points, mid_points))
+                constraints.append(self._clearance(f"after node {k}", mid_points))
             self.poses.append(_site_poses(names, pos, rot))
             w_world = [world_wrench[:, a] for a in range(n_areas)]
             for a in range(n_areas):
@@ -1006,9 +1007,10 @@ class PredictiveProblem:
             np.array([np.inf, LOOK_FORWARD_MAX_SIN]),
         )
 
-    def _clearance(self, where: str, points: Any, world_points: Any) -> Constraint:
+    def _clearance(self, where: str, world_points: Any) -> Constraint:
         """Collision clearances of the task's pairs from the world positions of their points."""
-        clear = self.collisions.clearances({p: world_points[:, i] for i, p in enumerate(points)})
+        column = self._point_column
+        clear = self.collisions.clearances({p: world_points[:, i] for p, i in column.items()})
         return Constraint(
             f"collision avoidance, {where}",
             clear,
