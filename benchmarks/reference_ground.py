@@ -5,8 +5,9 @@ contact areas' sites on the ground and its ground sites above it; the simulation
 shapes. For each reference this poses the model at every 100 Hz sample and prints:
 
 - each body's deepest penetration of the ground (MuJoCo's contact distance) and when, marked
-  where the shape is one a contact area down at that time leaves to the contact rows (the
-  solver's ``carried_shapes``: a kneeling leg's shin and thigh, a standing foot and shin);
+  where the shape is one a contact area down at that time carries (the solver's
+  ``carried_shapes``, allowed 10 mm into the ground: a kneeling leg's shin and thigh, a
+  standing foot and shin);
 - for the areas the schedule has down, how far their sites leave the ground (up and down)
   and how far a flat one tilts, over the samples between the nodes too.
 
@@ -45,8 +46,8 @@ def ground_report(task: str, reference: str) -> list[str]:
     for k, t in enumerate(ref.times):
         d.qpos[:] = ref.qpos[k]
         mujoco.mj_forward(m, d)
-        down = ref.active[k]
-        carried = set().union(*(g for g, on in zip(area_geoms, down, strict=True) if on))
+        areas = zip(area_geoms, ref.active[k], strict=True)
+        carried = set().union(*(geoms for geoms, on in areas if on))
         for i in range(d.ncon):
             c = d.contact[i]
             for g in (c.geom1, c.geom2):

@@ -349,8 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--ground-shapes",
         action="store_true",
         help="every collision shape of the human and the rifle stays above the ground at the "
-        "nodes and interval points, but those an area down lies on (default: only the ground "
-        "sites: the foot corners, knees, elbows, hands, rifle ends, head, hips, shoulders)",
+        "nodes and interval points; those an area down carries may reach 10 mm into it "
+        "(default: only the ground sites: the foot corners, knees, elbows, hands, rifle ends, "
+        "head, hips, shoulders)",
     )
     p.add_argument(
         "--swing-clearance",

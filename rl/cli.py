@@ -290,7 +290,8 @@ def add_subcommands(subparsers: Any) -> None:
     p.add_argument(
         "--ground-shapes",
         action="store_true",
-        help="every collision shape stays above the ground, but those an area down lies on",
+        help="every collision shape stays above the ground; those an area down carries may "
+        "reach 10 mm into it",
     )
     p.add_argument(
         "--swing-clearance",
