@@ -9,6 +9,7 @@ value and raises :class:`InvalidTrainConfig` naming the bad key and what is allo
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import types
 from collections.abc import Mapping
@@ -160,6 +161,12 @@ class TrainConfig:
     environments' ``hold_s``; evaluation runs the policy's episodes as long)."""
     reward_scales: Mapping[str, float] | None = None
     """Reward weights that replace the environment's defaults, by term name."""
+    residual_rad: float = 0.0
+    """0: the action sets the servo targets over the joints' ranges. Above 0: the action
+    corrects the servo targets of the reference's own actions (the solver's feed-forward,
+    :func:`~predyn.rl.scenarios.reference_actions`) by at most this many radians, so the zero
+    action replays the reference (:class:`~predyn.rl.scenarios.ReferenceResidual`). Needs
+    references, and a reference to run on."""
     sight_observation: bool = False
     """Show the policy the target's direction in the rifle's sight frame (the environments'
     ``sight_observation``): aim feedback it need not derive from the joint angles."""
@@ -325,6 +332,14 @@ def _check(config: TrainConfig) -> TrainConfig:
         raise InvalidTrainConfig("ppo.net_arch: give one or more layer widths >= 1")
     if not config.avatars:
         raise InvalidTrainConfig("avatars: give at least one avatar")
+    if config.residual_rad < 0.0 or not math.isfinite(config.residual_rad):
+        raise InvalidTrainConfig(
+            f"residual_rad: {config.residual_rad} is not allowed; use 0 (off) or a value > 0 rad"
+        )
+    if config.residual_rad > 0.0 and not config.references:
+        raise InvalidTrainConfig(
+            "residual_rad: corrections of the reference's actions need references to imitate"
+        )
     if config.init_policy is not None and not Path(config.init_policy).is_file():
         raise InvalidTrainConfig(f"init_policy: {config.init_policy} is not a policy file")
     return config

@@ -303,6 +303,43 @@ def run_policy(
     return Episode(motion, end, float(np.mean(errors)), wall, policy_seconds, len(errors))
 
 
+def residual_base(meta: dict[str, Any], sample: DatasetSample) -> DatasetSample | None:
+    """The training reference whose actions a residual policy corrects on ``sample``.
+
+    ``None`` for a policy without ``residual_rad``, or when ``sample`` is a training reference
+    (its own actions). A held-out target runs on the nearest training target's actions (the
+    same avatar's if any): its own reference is the solver's answer the policy stands in for.
+
+    Raises:
+        InvalidEvaluation: the policy's training references are not there.
+    """
+    if not float(meta.get("residual_rad", 0.0)):
+        return None
+    config = meta.get("config", {})
+    try:
+        trained = list(
+            reference_samples(
+                config.get("references", []), bool(config.get("include_unconverged", False))
+            )
+        )
+    except InvalidDataset as err:
+        trained = []
+        reason = f" ({err})"
+    else:
+        reason = ""
+    if not trained:
+        raise InvalidEvaluation(
+            "this policy corrects the actions of its training references (residual_rad), and "
+            f"they are not at {config.get('references', [])}{reason}"
+        )
+    own = str(Path(sample.reference).resolve())
+    if any(str(Path(t.reference).resolve()) == own for t in trained):
+        return None
+    same = [t for t in trained if t.avatar == sample.avatar] or trained
+    target = np.asarray(sample.target, dtype=float)
+    return min(same, key=lambda t: float(np.linalg.norm(np.asarray(t.target) - target)))
+
+
 def _policy_environment(
     task: str, sample: DatasetSample, meta: dict[str, Any], start: str, noise_rad: float = 0.0
 ) -> tuple[Any, PredynEnv]:
@@ -315,8 +352,21 @@ def _policy_environment(
                 "start: 'task' runs without a reference, but this policy observes one"
             )
         scenario = Scenario(None, scenario.avatar, list(sample.target), sample.id, scenario.rifle)
+    residual_rad = float(meta.get("residual_rad", 0.0))
+    if residual_rad and start == "task":
+        raise InvalidEvaluation(
+            "start: 'task' runs without a reference, but this policy corrects a reference's "
+            "actions (residual_rad)"
+        )
+    base = residual_base(meta, sample)
     slot = make_scenario_env(
-        task, scenario, bool(meta.get("observe_reference")), "first", **options
+        task,
+        scenario,
+        bool(meta.get("observe_reference")),
+        "first",
+        residual_rad,
+        None if base is None else str(base.reference),
+        **options,
     )
     return slot.env, slot.unwrapped
 
@@ -564,6 +614,7 @@ def evaluate(
                 f"is for {task!r}"
             )
         slot_env, env = _policy_environment(task, sample, meta, start)
+        base = residual_base(meta, sample)
         table = ReferenceTable(reference, env)
         target = np.asarray(sample.target, dtype=float)
         episode = run_policy(model, slot_env, env, table)
@@ -596,6 +647,7 @@ def evaluate(
             "avatar": sample.avatar,
             "reference": str(sample.reference),
             "solver_converged": sample.success,
+            "residual_base": None if base is None else base.id,
             "steps": episode.steps,
             "end": episode.end,
             "policy": policy_figures,

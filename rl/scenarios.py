@@ -14,7 +14,10 @@ Wrappers on each scenario's environment:
 - :class:`TaskClock` truncates an episode at the task's duration plus hold counted on the
   environment's own clock (an episode started at a random reference frame is shorter);
 - :class:`JointTracking` puts ``joint_error_deg``, the root-mean-square joint-angle error
-  against the reference at the same time, into ``info``.
+  against the reference at the same time, into ``info``;
+- :class:`ReferenceResidual` (with ``residual_rad > 0``) makes the action a bounded correction
+  of the reference's own action at the step: the policy adds feedback to the solver's
+  feed-forward instead of reproducing it.
 
 :func:`reference_actions` inverts the PD servos: the actions that make the servos exert the
 reference's joint torques along the reference (feed-forward), the labels of behaviour cloning.
@@ -185,6 +188,47 @@ class JointTracking(gym.Wrapper[FloatArray, Any, FloatArray, Any]):
         return obs, float(reward), terminated, truncated, info
 
 
+class ReferenceResidual(gym.ActionWrapper[FloatArray, NDArray[np.float32], NDArray[np.float32]]):
+    """The action corrects the servo targets of a reference's own actions.
+
+    At control step ``k`` the servo targets are those of ``base[k]`` (:func:`reference_actions`;
+    the last row past the end) moved by ``residual_rad * a`` radians, ``a`` in ``[-1, 1]``, and
+    kept in the joints' ranges. The zero action replays the reference's feed-forward.
+    """
+
+    def __init__(
+        self, env: gym.Env[FloatArray, Any], base: NDArray[np.float32], residual_rad: float
+    ) -> None:
+        super().__init__(env)
+        if not residual_rad > 0.0:
+            raise ValueError(f"residual_rad: {residual_rad!r} is not allowed; use a value > 0 rad")
+        u = cast(PredynEnv, env.unwrapped)
+        if base.ndim != 2 or base.shape[1] != u.action_space.shape[0]:
+            raise ValueError(
+                f"base actions of shape {base.shape}; the environment has "
+                f"{u.action_space.shape[0]} actions"
+            )
+        self.base = base
+        self.residual_rad = float(residual_rad)
+        # environment action units per radian of servo target
+        self._per_rad = 2.0 / (u.target_upper - u.target_lower)
+
+    def _row(self) -> NDArray[np.float32]:
+        u = cast(PredynEnv, self.env.unwrapped)
+        return self.base[min(u.step_count, len(self.base) - 1)]
+
+    def action(self, action: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The environment's action: the base action plus the bounded correction."""
+        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        out = self._row() + self.residual_rad * self._per_rad * a
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+
+    def residual(self, absolute: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The policy action that plays the environment action ``absolute`` now, clipped."""
+        a = (np.asarray(absolute, dtype=float) - self._row()) / (self.residual_rad * self._per_rad)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
 @dataclass
 class ScenarioSlot:
     """A scenario's wrapped environment and its reference table."""
@@ -193,6 +237,15 @@ class ScenarioSlot:
     unwrapped: PredynEnv
     table: ReferenceTable | None
     actions: NDArray[np.float32] | None
+    """The reference's own actions, in the environment's units (:func:`reference_actions`)."""
+    residual: ReferenceResidual | None = None
+    """The outermost wrapper when the policy's actions are corrections of ``actions``."""
+
+    def policy_action(self, absolute: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The action to give :attr:`env` for the environment action ``absolute``."""
+        if self.residual is None:
+            return np.asarray(absolute, dtype=np.float32)
+        return self.residual.residual(absolute)
 
 
 def make_scenario_env(
@@ -200,12 +253,17 @@ def make_scenario_env(
     scenario: Scenario,
     observe_reference: bool,
     reference_init: str = "first",
+    residual_rad: float = 0.0,
+    residual_base: str | None = None,
     **common: Any,
 ) -> ScenarioSlot:
     """A scenario's environment with its wrappers.
 
-    :class:`TaskClock`, :class:`JointTracking` and, unless the policy observes the reference,
-    :class:`HideReference`.
+    :class:`TaskClock`, :class:`JointTracking`, unless the policy observes the reference
+    :class:`HideReference`, and with ``residual_rad > 0`` :class:`ReferenceResidual` on the
+    actions of the reference ``residual_base`` (a target the policy was not trained on runs on
+    a training reference's actions), by default the scenario's own reference. It needs the PD
+    servos.
     """
     frequency = common.get("control_frequency_hz", DEFAULT_CONTROL_FREQUENCY_HZ)
     steps = episode_steps(get_task(task), frequency, common.get("hold_s", HOLD_S))
@@ -223,7 +281,20 @@ def make_scenario_env(
     env = JointTracking(env, table)
     if not observe_reference:
         env = HideReference(env)
-    return ScenarioSlot(env, u, table, actions)
+    residual = None
+    if residual_rad:
+        base = actions
+        if residual_base is not None and u.config.actuation == "pd":
+            base = reference_actions(u, ReferenceTable(load_reference(residual_base), u))
+        if base is None:
+            raise ValueError(
+                f"residual_rad: corrections of the reference's actions need a reference and "
+                f"the PD servos; scenario {scenario.label or scenario.avatar!r} has "
+                + (f"actuation {u.config.actuation!r}" if table else "no reference")
+            )
+        residual = ReferenceResidual(env, base, residual_rad)
+        env = residual
+    return ScenarioSlot(env, u, table, actions, residual)
 
 
 class ScenarioEnv(gym.Env[FloatArray, NDArray[np.float32]]):
@@ -237,6 +308,7 @@ class ScenarioEnv(gym.Env[FloatArray, NDArray[np.float32]]):
         scenarios: Sequence[Scenario],
         observe_reference: bool = False,
         reference_init: str = "first",
+        residual_rad: float = 0.0,
         **common: Any,
     ) -> None:
         if not scenarios:
@@ -245,7 +317,7 @@ class ScenarioEnv(gym.Env[FloatArray, NDArray[np.float32]]):
         self.task_name = task
         self.scenarios = list(scenarios)
         self._make = lambda s: make_scenario_env(
-            task, s, observe_reference, reference_init, **common
+            task, s, observe_reference, reference_init, residual_rad, **common
         )
         self._slots: dict[int, ScenarioSlot] = {}
         self.index = 0

@@ -161,6 +161,7 @@ def make_scenario_env(config: TrainConfig, scenarios: Sequence[Scenario]) -> Sce
         scenarios,
         config.observe_reference,
         reference_init(config),
+        config.residual_rad,
         **env_common(config),
     )
 
@@ -184,7 +185,9 @@ def rollout_pairs(
     """Observations and reference actions along ``steps`` steps of reference actions.
 
     The played action is the reference action plus Gaussian noise of ``noise``; where the
-    scenario has no reference, the servos hold the current posture and the label is that.
+    scenario has no reference, the servos hold the current posture and the label is that. Both
+    are in the environment's units, and given to the policy's environment as its own actions
+    (corrections, with ``residual_rad``).
     """
     observations, labels = [], []
     obs, _ = env.reset()
@@ -193,9 +196,9 @@ def rollout_pairs(
         if label is None:
             label = _hold_action(env)
         observations.append(obs)
-        labels.append(label)
+        labels.append(env.current.policy_action(label))
         played = np.clip(label + rng.normal(0.0, noise, label.shape), -1.0, 1.0)
-        obs, _, terminated, truncated, _ = env.step(played.astype(np.float32))
+        obs, _, terminated, truncated, _ = env.step(env.current.policy_action(played))
         if terminated or truncated:
             obs, _ = env.reset()
     return np.asarray(observations), np.asarray(labels, dtype=np.float32)
@@ -240,9 +243,9 @@ def behaviour_cloning(
             if label is None:
                 break
             observations.append(obs)
-            labels.append(label)
+            labels.append(env.current.policy_action(label))
             played = np.clip(label + rng.normal(0.0, config.bc.action_noise, label.shape), -1, 1)
-            obs, _, terminated, truncated, _ = env.step(played.astype(np.float32))
+            obs, _, terminated, truncated, _ = env.step(env.current.policy_action(played))
             done = terminated or truncated
     env.close()
     if not observations:
@@ -581,6 +584,7 @@ def policy_meta(config: TrainConfig) -> dict[str, Any]:
     return {
         "task": config.task,
         "observe_reference": config.observe_reference,
+        "residual_rad": config.residual_rad,
         "env_options": env_common(config),
         "config": to_dict(config),
     }
