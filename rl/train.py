@@ -430,7 +430,13 @@ def policy_kwargs(config: TrainConfig, mean: list[float], std: list[float]) -> d
 def _initial_policy(config: TrainConfig, vec: DummyVecEnv) -> PPO:
     """The policy of ``config.init_policy``, checked against this run's spaces and layers."""
     assert config.init_policy is not None
-    policy = PPO.load(config.init_policy, device="cpu")
+    policy, meta = load_policy(config.init_policy)
+    residual = float(meta.get("residual_rad", 0.0))
+    if residual != config.residual_rad:
+        raise InvalidTrainConfig(
+            f"init_policy: {config.init_policy} acts with residual_rad {residual:g}, this run "
+            f"with {config.residual_rad:g}: its actions would mean other servo targets"
+        )
     spaces = (policy.observation_space.shape, policy.action_space.shape)
     if spaces != (vec.observation_space.shape, vec.action_space.shape):
         raise InvalidTrainConfig(

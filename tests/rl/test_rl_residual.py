@@ -138,3 +138,12 @@ def test_a_residual_run_clones_zero_corrections_and_evaluates_on_borrowed_action
     row = json.loads((tmp_path / "eval" / "eval.json").read_text())["targets"][0]
     assert out["references_are"] == "held-out"
     assert row["residual_base"] == "0000" and row["steps"] > 0
+
+
+@pytest.mark.slow
+def test_fine_tuning_refuses_a_policy_of_the_other_action_meaning(
+    tmp_path, tiny_run, training_reference
+):
+    config = tiny_config(training_reference, residual_rad=0.3, init_policy=str(tiny_run.policy))
+    with pytest.raises(InvalidTrainConfig, match="acts with residual_rad 0, this run with 0.3"):
+        train(config, tmp_path, progress=lambda _: None)
