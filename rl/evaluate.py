@@ -39,6 +39,11 @@ perturbed by uniform noise of ``start_noise_rad`` (the environments' own ``reset
 the completed share over all of them as a goal (``no_fall_share_noisy``, the same 95 %). A
 policy whose noise-free episode completes only on a knife edge shows there.
 
+A policy trained with ``residual_rad`` corrects a reference's own actions (see
+:class:`~predyn.rl.scenarios.ReferenceResidual`): on a training target its own, on a held-out
+one the nearest training target's (:func:`residual_base`), never the held-out solve's, which
+is what the policy stands in for. Each target's ``residual_base`` in ``eval.json`` names it.
+
 ``evaluate`` writes ``eval.json`` (per target and means, for both, the goals checked and
 whether the references are the policy's training ones or held out),
 ``metrics.png`` (every figure per target, policy against solver), ``joints.png`` (a few joint

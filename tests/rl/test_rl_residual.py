@@ -138,6 +138,8 @@ def test_a_residual_run_clones_zero_corrections_and_evaluates_on_borrowed_action
     row = json.loads((tmp_path / "eval" / "eval.json").read_text())["targets"][0]
     assert out["references_are"] == "held-out"
     assert row["residual_base"] == "0000" and row["steps"] > 0
+    with pytest.raises(InvalidEvaluation, match="corrects a reference's actions"):
+        evaluate(result.policy, [held_out_reference], tmp_path / "task", start="task")
 
 
 @pytest.mark.slow
