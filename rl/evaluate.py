@@ -346,8 +346,18 @@ def residual_base(meta: dict[str, Any], sample: DatasetSample) -> DatasetSample 
 
 
 def _policy_environment(
-    task: str, sample: DatasetSample, meta: dict[str, Any], start: str, noise_rad: float = 0.0
+    task: str,
+    sample: DatasetSample,
+    meta: dict[str, Any],
+    start: str,
+    base: DatasetSample | None,
+    noise_rad: float = 0.0,
 ) -> tuple[Any, PredynEnv]:
+    """The policy's environment on ``sample``.
+
+    ``base``: the reference whose actions a residual policy corrects there, if not the
+    sample's own (:func:`residual_base`).
+    """
     options = dict(meta.get("env_options", {}))
     options["reset_noise_rad"] = noise_rad
     scenario = scenario_from_reference(str(sample.reference), sample.id)
@@ -363,7 +373,6 @@ def _policy_environment(
             "start: 'task' runs without a reference, but this policy corrects a reference's "
             "actions (residual_rad)"
         )
-    base = residual_base(meta, sample)
     slot = make_scenario_env(
         task,
         scenario,
@@ -618,8 +627,8 @@ def evaluate(
                 f"references: {sample.reference} is a {reference.task!r} motion; the policy "
                 f"is for {task!r}"
             )
-        slot_env, env = _policy_environment(task, sample, meta, start)
         base = residual_base(meta, sample)
+        slot_env, env = _policy_environment(task, sample, meta, start, base)
         table = ReferenceTable(reference, env)
         target = np.asarray(sample.target, dtype=float)
         episode = run_policy(model, slot_env, env, table)
@@ -667,7 +676,7 @@ def evaluate(
         )
         if noisy_starts:
             row["noisy"] = _noisy_episodes(
-                model, task, sample, meta, start, table, noisy_starts, start_noise_rad
+                model, task, sample, meta, start, base, table, noisy_starts, start_noise_rad
             )
             progress(
                 f"  with start noise {start_noise_rad:g} rad: {row['noisy']['completed']} of "
@@ -726,12 +735,13 @@ def _noisy_episodes(
     sample: DatasetSample,
     meta: dict[str, Any],
     start: str,
+    base: DatasetSample | None,
     table: ReferenceTable,
     episodes: int,
     noise_rad: float,
 ) -> dict[str, Any]:
     """``episodes`` more episodes of one target, their starts perturbed (seeds 1..episodes)."""
-    slot_env, env = _policy_environment(task, sample, meta, start, noise_rad)
+    slot_env, env = _policy_environment(task, sample, meta, start, base, noise_rad)
     runs = [run_policy(model, slot_env, env, table, seed=seed) for seed in range(1, episodes + 1)]
     slot_env.close()
     return {

@@ -104,7 +104,7 @@ def test_noisy_starts_count_their_episodes_and_perturb_the_start(
     # The noisy episodes start off the reference's first frame, within the noise, each its own.
     _, meta = load_policy(tiny_run.policy)
     sample = next(iter(reference_samples([training_reference], False)))
-    slot_env, env = _policy_environment("aim", sample, meta, "reference", 0.05)
+    slot_env, env = _policy_environment("aim", sample, meta, "reference", None, 0.05)
     starts = []
     for seed in (1, 2):
         slot_env.reset(seed=seed)
