@@ -308,39 +308,30 @@ def run_policy(
     return Episode(motion, end, float(np.mean(errors)), wall, policy_seconds, len(errors))
 
 
-def residual_base(meta: dict[str, Any], sample: DatasetSample) -> DatasetSample | None:
+def residual_base(
+    meta: dict[str, Any], sample: DatasetSample, trained: Sequence[DatasetSample] | None
+) -> DatasetSample | None:
     """The training reference whose actions a residual policy corrects on ``sample``.
 
-    ``None`` for a policy without ``residual_rad``, or when ``sample`` is a training reference
-    (its own actions). A held-out target runs on the nearest training target's actions (the
-    same avatar's if any): its own reference is the solver's answer the policy stands in for.
+    ``trained``: the policy's training references (:func:`training_samples`). ``None`` for a
+    policy without ``residual_rad``, or when ``sample`` is a training reference (its own
+    actions). A held-out target runs on the nearest training target's actions (the same
+    avatar's if any): its own reference is the solver's answer the policy stands in for.
 
     Raises:
         InvalidEvaluation: the policy's training references are not there.
     """
     if not float(meta.get("residual_rad", 0.0)):
         return None
-    config = meta.get("config", {})
-    try:
-        trained = list(
-            reference_samples(
-                config.get("references", []), bool(config.get("include_unconverged", False))
-            )
-        )
-    except InvalidDataset as err:
-        trained = []
-        reason = f" ({err})"
-    else:
-        reason = ""
     if not trained:
         raise InvalidEvaluation(
             "this policy corrects the actions of its training references (residual_rad), and "
-            f"they are not at {config.get('references', [])}{reason}"
+            f"they are not at {meta.get('config', {}).get('references', [])}"
         )
     own = str(Path(sample.reference).resolve())
     if any(str(Path(t.reference).resolve()) == own for t in trained):
         return None
-    same = [t for t in trained if t.avatar == sample.avatar] or trained
+    same = [t for t in trained if t.avatar == sample.avatar] or list(trained)
     target = np.asarray(sample.target, dtype=float)
     return min(same, key=lambda t: float(np.linalg.norm(np.asarray(t.target) - target)))
 
@@ -361,18 +352,18 @@ def _policy_environment(
     options = dict(meta.get("env_options", {}))
     options["reset_noise_rad"] = noise_rad
     scenario = scenario_from_reference(str(sample.reference), sample.id)
+    residual_rad = float(meta.get("residual_rad", 0.0))
     if start == "task":
         if meta.get("observe_reference"):
             raise InvalidEvaluation(
                 "start: 'task' runs without a reference, but this policy observes one"
             )
+        if residual_rad:
+            raise InvalidEvaluation(
+                "start: 'task' runs without a reference, but this policy corrects a "
+                "reference's actions (residual_rad)"
+            )
         scenario = Scenario(None, scenario.avatar, list(sample.target), sample.id, scenario.rifle)
-    residual_rad = float(meta.get("residual_rad", 0.0))
-    if residual_rad and start == "task":
-        raise InvalidEvaluation(
-            "start: 'task' runs without a reference, but this policy corrects a reference's "
-            "actions (residual_rad)"
-        )
     slot = make_scenario_env(
         task,
         scenario,
@@ -394,14 +385,15 @@ def _means(rows: Sequence[dict[str, float]]) -> dict[str, float]:
     return out
 
 
-def _training_references(meta: dict[str, Any]) -> set[str] | None:
-    """Resolved paths of the references the policy was trained on (``None``: unknown)."""
+def training_samples(meta: dict[str, Any]) -> list[DatasetSample] | None:
+    """The references the policy was trained on (``None``: unknown or not at hand)."""
     config = meta.get("config", {})
     try:
-        samples = reference_samples(
-            config.get("references", []), bool(config.get("include_unconverged", False))
+        return list(
+            reference_samples(
+                config.get("references", []), bool(config.get("include_unconverged", False))
+            )
         )
-        return {str(Path(s.reference).resolve()) for s in samples}
     except InvalidDataset:
         return None
 
@@ -610,10 +602,11 @@ def evaluate(
             f"references: no usable reference in {[str(r) for r in references]}"
             + ("" if include_unconverged else " (converged ones only; see --include-unconverged)")
         )
-    trained_on = _training_references(meta)
-    if trained_on is None:
+    trained = training_samples(meta)
+    if trained is None:
         kind = "unknown"
     else:
+        trained_on = {str(Path(s.reference).resolve()) for s in trained}
         seen = {str(Path(s.reference).resolve()) in trained_on for s in samples}
         kind = "training" if seen == {True} else "held-out" if seen == {False} else "mixed"
     out = Path(out)
@@ -627,7 +620,7 @@ def evaluate(
                 f"references: {sample.reference} is a {reference.task!r} motion; the policy "
                 f"is for {task!r}"
             )
-        base = residual_base(meta, sample)
+        base = residual_base(meta, sample, trained)
         slot_env, env = _policy_environment(task, sample, meta, start, base)
         table = ReferenceTable(reference, env)
         target = np.asarray(sample.target, dtype=float)

@@ -210,8 +210,8 @@ class ReferenceResidual(gym.ActionWrapper[FloatArray, NDArray[np.float32], NDArr
             )
         self.base = base
         self.residual_rad = float(residual_rad)
-        # environment action units per radian of servo target
-        self._per_rad = 2.0 / (u.target_upper - u.target_lower)
+        # a whole correction in the environment's action units (2 over a joint's range is 1 rad)
+        self._scale = self.residual_rad * 2.0 / (u.target_upper - u.target_lower)
 
     def _row(self) -> NDArray[np.float32]:
         u = cast(PredynEnv, self.env.unwrapped)
@@ -220,12 +220,12 @@ class ReferenceResidual(gym.ActionWrapper[FloatArray, NDArray[np.float32], NDArr
     def action(self, action: NDArray[np.float32]) -> NDArray[np.float32]:
         """The environment's action: the base action plus the bounded correction."""
         a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        out = self._row() + self.residual_rad * self._per_rad * a
+        out = self._row() + self._scale * a
         return np.clip(out, -1.0, 1.0).astype(np.float32)
 
     def residual(self, absolute: NDArray[np.float32]) -> NDArray[np.float32]:
         """The policy action that plays the environment action ``absolute`` now, clipped."""
-        a = (np.asarray(absolute, dtype=float) - self._row()) / (self.residual_rad * self._per_rad)
+        a = (np.asarray(absolute, dtype=float) - self._row()) / self._scale
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 

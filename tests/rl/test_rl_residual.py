@@ -10,7 +10,7 @@ from conftest import tiny_config
 
 from predyn.rl.config import InvalidTrainConfig, load_train_config
 from predyn.rl.dataset import load_dataset
-from predyn.rl.evaluate import InvalidEvaluation, evaluate, residual_base
+from predyn.rl.evaluate import InvalidEvaluation, evaluate, residual_base, training_samples
 from predyn.rl.scenarios import Scenario, make_scenario_env, scenario_from_reference
 from predyn.rl.train import load_policy, train
 
@@ -20,13 +20,6 @@ OPTIONS = {"control_frequency_hz": 25, "reset_noise_rad": 0.0}
 def _slot(reference, residual_rad=0.0, base=None):
     return make_scenario_env(
         "aim", scenario_from_reference(reference), False, "first", residual_rad, base, **OPTIONS
-    )
-
-
-def _servo_targets(slot, action):
-    u = slot.unwrapped
-    return u.target_lower + 0.5 * (np.asarray(action, dtype=float) + 1.0) * (
-        u.target_upper - u.target_lower
     )
 
 
@@ -56,7 +49,7 @@ def test_a_whole_correction_moves_every_servo_target_by_residual_rad(training_re
     u = slot.unwrapped
     slot.env.reset(seed=0)
     for _ in range(3):
-        base = _servo_targets(slot, slot.actions[u.step_count])
+        base = u._ctrl_from_action(slot.actions[u.step_count])
         slot.env.step(np.full(49, sign, dtype=np.float32))
         expected = np.clip(base + sign * 0.25, u.target_lower, u.target_upper)
         np.testing.assert_allclose(u.data.ctrl, expected, rtol=0, atol=1e-5)
@@ -99,15 +92,16 @@ def test_corrections_need_a_reference(training_reference):
 def test_held_out_targets_run_on_the_nearest_training_references_actions(aim_dataset, tmp_path):
     trained, held_out = load_dataset(aim_dataset)
     meta = {"residual_rad": 0.3, "config": {"references": [str(trained.reference)]}}
-    assert residual_base(meta, trained) is None  # its own actions
-    base = residual_base(meta, held_out)
+    first = training_samples(meta)
+    assert residual_base(meta, trained, first) is None  # its own actions
+    base = residual_base(meta, held_out, first)
     assert base is not None and base.id == trained.id
     both = {"residual_rad": 0.3, "config": {"references": [str(aim_dataset)]}}
-    assert residual_base(both, held_out) is None
-    assert residual_base({"residual_rad": 0.0, **meta["config"]}, held_out) is None
+    assert residual_base(both, held_out, training_samples(both)) is None
+    assert residual_base({"residual_rad": 0.0, **meta["config"]}, held_out, first) is None
     gone = {"residual_rad": 0.3, "config": {"references": [str(tmp_path / "nowhere")]}}
     with pytest.raises(InvalidEvaluation, match="corrects the actions of its training"):
-        residual_base(gone, held_out)
+        residual_base(gone, held_out, training_samples(gone))
 
 
 @pytest.mark.slow
