@@ -66,6 +66,9 @@ class PPOConfig:
 
     learning_rate: float = 3e-4
     """Adam step size of the policy and value networks."""
+    learning_rate_end: float | None = None
+    """The step size at the run's last step, reached linearly from ``learning_rate`` over the
+    run's ``total_timesteps`` (``None``: constant), so that late updates move a policy less."""
     n_steps: int = 1024
     """Environment steps per environment between two updates (rollout length)."""
     batch_size: int = 256
@@ -328,6 +331,12 @@ def _check(config: TrainConfig) -> TrainConfig:
         raise InvalidTrainConfig(
             "bc.episodes, normalizer_steps, ppo.critic_warmup_steps: use a whole number >= 0"
         )
+    rates = {"ppo.learning_rate": config.ppo.learning_rate}
+    if config.ppo.learning_rate_end is not None:
+        rates["ppo.learning_rate_end"] = config.ppo.learning_rate_end
+    for name, rate in rates.items():
+        if not (rate >= 0.0 and math.isfinite(rate)):
+            raise InvalidTrainConfig(f"{name}: {rate} is not allowed; use a step size >= 0")
     if not config.ppo.net_arch or min(config.ppo.net_arch) < 1:
         raise InvalidTrainConfig("ppo.net_arch: give one or more layer widths >= 1")
     if not config.avatars:

@@ -350,6 +350,28 @@ class EpisodeLog(BaseCallback):
         self._batch = []
 
 
+@dataclass(frozen=True)
+class LinearStepSize:
+    """A step size falling linearly from ``start`` at a run's first step to ``end`` at its last.
+
+    stable-baselines3 calls it with the share of the run still to go (1 at the start, 0 at
+    the end), counted over the run's ``total_timesteps``, so a resumed run goes on where it
+    stopped.
+    """
+
+    start: float
+    end: float
+
+    def __call__(self, remaining: float) -> float:
+        """The step size with ``remaining`` (1 to 0) of the run to go."""
+        return self.end + (self.start - self.end) * remaining
+
+
+def step_size(start: float, end: float | None) -> float | LinearStepSize:
+    """PPO's ``learning_rate``: ``start`` throughout, or falling linearly to ``end``."""
+    return start if end is None else LinearStepSize(start, end)
+
+
 class CriticWarmup(BaseCallback):
     """Holds the policy (its MLP, action layer and noise) for the first ``steps`` of a run.
 
@@ -505,7 +527,7 @@ def train(
         model = PPO(
             "MlpPolicy",
             vec,
-            learning_rate=p.learning_rate,
+            learning_rate=step_size(p.learning_rate, p.learning_rate_end),
             n_steps=p.n_steps,
             batch_size=p.batch_size,
             n_epochs=p.n_epochs,

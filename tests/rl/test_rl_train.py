@@ -236,6 +236,46 @@ def test_critic_warmup_holds_the_policy_while_the_value_network_learns(
 
 
 @pytest.mark.slow
+def test_step_size_falls_linearly_over_the_run_and_across_a_resume(tmp_path, training_reference):
+    """Each update's Adam step size is on the line from the start to the end, counted over the
+    run's total steps, also when the run is resumed from a checkpoint."""
+    start, end = 1e-3, 1e-4
+    config = tiny_config(
+        training_reference,
+        total_timesteps=768,
+        checkpoint_every=256,
+        ppo={**TINY_PPO, "learning_rate": start, "learning_rate_end": end},
+    )
+
+    def step_size(path) -> float:
+        return float(load_policy(path)[0].policy.optimizer.param_groups[0]["lr"])
+
+    result = train(config, tmp_path / "run", progress=lambda _: None)
+    checkpoints = tmp_path / "run" / "checkpoints"
+    # A checkpoint is written as its rollout ends, before that rollout's update.
+    assert step_size(checkpoints / "ppo_256_steps.zip") == pytest.approx(start)
+    second = end + (start - end) * 2 / 3  # the first update, two thirds of the run to go
+    assert step_size(checkpoints / "ppo_512_steps.zip") == pytest.approx(second)
+    assert step_size(result.policy) == pytest.approx(end)
+
+    resumed = tmp_path / "resumed"
+    (resumed / "checkpoints").mkdir(parents=True)
+    for name in ("config.yaml", "episodes.csv"):
+        (resumed / name).write_bytes((tmp_path / "run" / name).read_bytes())
+    (resumed / "checkpoints" / "ppo_512_steps.zip").write_bytes(
+        (checkpoints / "ppo_512_steps.zip").read_bytes()
+    )
+    again = train(config, resumed, progress=lambda _: None)
+    assert again.resumed_from is not None and again.timesteps == 768
+    assert step_size(again.policy) == pytest.approx(end)
+    constant = tiny_config(training_reference, ppo={**TINY_PPO, "learning_rate": start})
+    assert constant.ppo.learning_rate_end is None
+    for bad in ({"learning_rate_end": -1e-4}, {"learning_rate_end": float("nan")}):
+        with pytest.raises(InvalidTrainConfig, match="ppo.learning_rate_end"):
+            tiny_config(training_reference, ppo={**TINY_PPO, **bad})
+
+
+@pytest.mark.slow
 def test_seeds_make_runs_repeatable(tmp_path, tiny_run, training_reference):
     again = train(tiny_config(training_reference), tmp_path, progress=lambda _: None)
     returns = [r["return"] for r in tiny_run.episodes]
