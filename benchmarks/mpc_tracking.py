@@ -1,0 +1,115 @@
+"""How far sampling MPC on the simulator follows a reference, against its own actions open loop.
+
+Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/mpc_tracking.py TASK REF_OR_DATASET
+[--noisy-starts 1] [--samples 32] [--horizon 20] [--sigma 0.05] [--joint-weight 0.5]
+[--out FILE.json]``. For each reference, episodes at the task's training frequency with the
+episodes of training (the task, then a 1.5 s hold): from its first frame and ``--noisy-starts``
+more with the environments' start noise (seeds 1..N), each played twice: with the reference's
+own actions (:func:`predyn.rl.scenarios.reference_actions`) and with
+:class:`predyn.rl.mpc.SamplingMPC` correcting them. Each line gives the steps of the episode,
+how it ended (as ``predyn eval`` says it), the mean joint tracking error and, for the MPC,
+the seconds of planning per control step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from predyn.envs.env_config import EnvConfig
+from predyn.rl.config import load_train_config
+from predyn.rl.dataset import load_dataset
+from predyn.rl.evaluate import end_reason
+from predyn.rl.mpc import MPCConfig, SamplingMPC
+from predyn.rl.scenarios import make_scenario_env, scenario_from_reference
+
+
+def episode(task: str, reference: str, seed: int, mpc: MPCConfig | None) -> dict[str, Any]:
+    """One episode from the first frame (``seed`` 0) or a noisy start, open loop or MPC."""
+    frequency = load_train_config(task).control_frequency_hz
+    slot = make_scenario_env(
+        task,
+        scenario_from_reference(reference, Path(reference).parent.name),
+        False,
+        "first",
+        control_frequency_hz=frequency,
+        reset_noise_rad=EnvConfig.reset_noise_rad if seed else 0.0,
+        hold_s=1.5,
+    )
+    assert slot.actions is not None
+    env = slot.unwrapped
+    controller = None if mpc is None else SamplingMPC(slot, dataclasses.replace(mpc, seed=seed))
+    slot.env.reset(seed=seed)
+    errors: list[float] = []
+    planning = 0.0
+    terminated = truncated = False
+    info: dict[str, Any] = {}
+    while not (terminated or truncated):
+        if controller is None:
+            action = slot.actions[min(env.step_count, len(slot.actions) - 1)]
+        else:
+            start = time.perf_counter()
+            action = controller.act()
+            planning += time.perf_counter() - start
+        _, _, terminated, truncated, info = slot.env.step(action)
+        errors.append(float(info["joint_error_deg"]))
+    steps = len(errors)
+    slot.env.close()
+    return {
+        "steps": steps,
+        "end": end_reason(env, info) if terminated else "completed",
+        "joint_error_deg": float(np.mean(errors)),
+        "planning_s_per_step": planning / steps if controller is not None else math.nan,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("task", choices=("aim", "kneel", "prone"))
+    parser.add_argument("reference", help="a reference .npz or a dataset folder")
+    parser.add_argument("--noisy-starts", type=int, default=1)
+    parser.add_argument("--samples", type=int, default=MPCConfig.samples)
+    parser.add_argument("--horizon", type=int, default=MPCConfig.horizon)
+    parser.add_argument("--sigma", type=float, default=MPCConfig.sigma_rad)
+    parser.add_argument("--joint-weight", type=float, default=MPCConfig.joint_weight)
+    parser.add_argument("--out", type=Path, help="also write the episodes as JSON here")
+    args = parser.parse_args()
+    mpc = MPCConfig(
+        samples=args.samples,
+        horizon=args.horizon,
+        sigma_rad=args.sigma,
+        joint_weight=args.joint_weight,
+    )
+    path = Path(args.reference)
+    references = [str(s.reference) for s in load_dataset(path)] if path.is_dir() else [str(path)]
+    rows = []
+    for reference in references:
+        name = Path(reference).parent.name
+        for seed in range(args.noisy_starts + 1):
+            start = "first frame" if seed == 0 else f"noisy start {seed}"
+            for label, config in (("own actions", None), ("MPC", mpc)):
+                row = {"reference": name, "seed": seed, "controller": label}
+                row |= episode(args.task, reference, seed, config)
+                rows.append(row)
+                timing = (
+                    f", {row['planning_s_per_step']:.2f} s planning a step" if config else ""
+                )
+                print(
+                    f"{name} {start}, {label}: {row['steps']} steps, {row['end']}, joint error "
+                    f"{row['joint_error_deg']:.2f} deg{timing}",
+                    flush=True,
+                )
+    if args.out is not None:
+        settings = dataclasses.asdict(mpc)
+        args.out.write_text(json.dumps({"mpc": settings, "episodes": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,178 @@
+"""Sampling model-predictive control around a reference's own actions, on the simulator.
+
+The reference's own actions (:func:`predyn.rl.scenarios.reference_actions`, the PD inversion
+of the solver's torques) are the solver's feed-forward; played open loop they leave the
+path where the simulator's contacts differ from the solver's. :class:`SamplingMPC` adds
+feedback by predictive sampling: at each control step it draws ``samples`` sequences of
+corrections to those actions' servo targets over ``horizon`` control steps (piecewise linear
+between knots every ``knot_steps`` steps; the first sequence is the nominal, the last step's
+best shifted by one step), rolls each out from the environment's exact physics state with
+:func:`mujoco.rollout.rollout` (the simulator is its own model), scores each by how far the
+root, the end-effector sites and the joint angles get from the reference, and plays the first
+step of the best.
+
+It is an expert, not a policy: it needs the reference and about 0.2-0.5 s of simulation per
+control step. What it shows is whether the simulator can follow a reference with feedback
+at all, and its actions are labels a policy can learn from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import cast
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+from numpy.typing import NDArray
+
+from predyn.envs.base_env import PredynEnv
+from predyn.rl.scenarios import ScenarioSlot
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Options of :class:`SamplingMPC`."""
+
+    samples: int = 32
+    """Correction sequences rolled out per control step (the nominal one included)."""
+    horizon: int = 20
+    """Control steps each sequence looks ahead."""
+    knot_steps: int = 5
+    """Control steps between the knots of a sequence (linear in between)."""
+    sigma_rad: float = 0.05
+    """Standard deviation of a knot's perturbation of the nominal, rad."""
+    max_correction_rad: float = 0.3
+    """Largest correction of a servo target, rad."""
+    root_weight: float = 10.0
+    """Cost weight of the root's distance from the reference, per m^2 and control step."""
+    end_effector_weight: float = 4.0
+    """Cost weight of the end-effector sites' distances, per m^2 and control step."""
+    joint_weight: float = 0.5
+    """Cost weight of the joint-angle errors, per rad^2 and control step."""
+    margin_m: float = 0.3
+    """A tracked point further than this from the reference adds ``margin_weight`` times the
+    square of the excess (the environment ends an episode at 0.5 m)."""
+    margin_weight: float = 50.0
+    """Weight of the excess over ``margin_m``, per m^2 and control step."""
+    seed: int = 0
+    """Seed of the perturbations."""
+
+    def __post_init__(self) -> None:
+        whole = {"samples": self.samples, "horizon": self.horizon, "knot_steps": self.knot_steps}
+        for name, value in whole.items():
+            if value < 1:
+                raise ValueError(f"{name}: {value} is not allowed; use a whole number >= 1")
+        if self.sigma_rad < 0.0 or self.max_correction_rad < 0.0:
+            raise ValueError("sigma_rad, max_correction_rad: use values >= 0 rad")
+
+
+class SamplingMPC:
+    """Predictive sampling of corrections to a scenario's reference actions (module docs)."""
+
+    def __init__(self, slot: ScenarioSlot, config: MPCConfig | None = None) -> None:
+        if slot.actions is None or slot.table is None:
+            raise ValueError("the MPC corrects a reference's own actions: the scenario has none")
+        self.config = config or MPCConfig()
+        self.env = cast(PredynEnv, slot.unwrapped)
+        env = self.env
+        self.span = env.target_upper - env.target_lower
+        # The reference's servo targets per control step, rad.
+        self.base_ctrl = env.target_lower + 0.5 * (slot.actions.astype(float) + 1.0) * self.span
+        self.knots = self.config.horizon // self.config.knot_steps + 1
+        self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self._rollout_data = [mujoco.MjData(env.model)]
+        self._kinematics = mujoco.MjData(env.model)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the nominal sequence and restart the perturbations' seed (a new episode)."""
+        self.nominal = np.zeros((self.knots, self.env.model.nu))
+        self.rng = np.random.default_rng(self.config.seed)
+        self.last_costs: FloatArray = np.zeros(0)
+        """The sampled sequences' costs at the last step (the nominal's first)."""
+        self.last_controls: FloatArray = np.zeros((0, self.config.horizon, self.env.model.nu))
+        """Their servo targets ``(samples, horizon, nu)``, rad."""
+
+    def sequences(self, knots: FloatArray) -> FloatArray:
+        """Corrections ``(n, horizon, nu)`` of knots ``(n, knots, nu)``, linear in between."""
+        return _between(knots, np.arange(self.config.horizon) / self.config.knot_steps)
+
+    def controls(self, step: int, corrections: FloatArray) -> FloatArray:
+        """Servo targets ``(n, horizon, nu)`` of ``corrections`` from control step ``step``."""
+        rows = np.minimum(step + np.arange(corrections.shape[1]), len(self.base_ctrl) - 1)
+        env = self.env
+        return np.clip(self.base_ctrl[rows][None] + corrections, env.target_lower, env.target_upper)
+
+    def predict(self, controls: FloatArray) -> FloatArray:
+        """Physics states ``(n, horizon, nstate)`` at the ends of the control steps.
+
+        ``controls`` ``(n, horizon, nu)`` are servo targets, held over each control step's
+        physics steps, from the environment's present state.
+        """
+        env = self.env
+        m, d = env.model, env.data
+        state = np.empty(mujoco.mj_stateSize(m, self._spec))
+        mujoco.mj_getState(m, d, state, self._spec)
+        frame_skip = env.config.frame_skip
+        physics = np.repeat(controls, frame_skip, axis=1)
+        states, _ = rollout.rollout(
+            m, self._rollout_data, state, physics, initial_warmstart=d.qacc_warmstart.copy()
+        )
+        return cast(FloatArray, states[:, frame_skip - 1 :: frame_skip])
+
+    def costs(self, step: int, states: FloatArray) -> FloatArray:
+        """Tracking cost of each predicted sequence of states from control step ``step``."""
+        env, c = self.env, self.config
+        m, kin = env.model, self._kinematics
+        last = len(env._ref_qpos) - 1
+        total = np.zeros(states.shape[0])
+        for b in range(states.shape[0]):
+            for k in range(states.shape[1]):
+                kin.qpos[:] = states[b, k, 1 : 1 + m.nq]  # after the state's time
+                mujoco.mj_kinematics(m, kin)
+                row = min(step + k + 1, last)
+                ee = np.linalg.norm(kin.site_xpos[env.ee_sites] - env._ref_ee[row], axis=1)
+                root = float(np.linalg.norm(kin.qpos[:3] - env._ref_qpos[row, :3]))
+                q = kin.qpos[7:] - env._ref_qpos[row, 7:]
+                worst = max(root, float(ee.max()))
+                total[b] += (
+                    c.root_weight * root**2
+                    + c.end_effector_weight * float(ee @ ee)
+                    + c.joint_weight * float(q @ q)
+                    + c.margin_weight * max(0.0, worst - c.margin_m) ** 2
+                )
+        return total
+
+    def act(self) -> NDArray[np.float32]:
+        """The environment action of the best sampled sequence at the present step."""
+        c, env = self.config, self.env
+        step = env.step_count
+        shape = (c.samples, self.knots, env.model.nu)
+        knots = self.nominal[None] + c.sigma_rad * self.rng.standard_normal(shape)
+        knots[0] = self.nominal
+        knots = np.clip(knots, -c.max_correction_rad, c.max_correction_rad)
+        controls = self.controls(step, self.sequences(knots))
+        self.last_controls = controls
+        self.last_costs = self.costs(step, self.predict(controls))
+        best = int(np.argmin(self.last_costs))
+        self.nominal = self._shifted(knots[best])
+        target = controls[best, 0]
+        action = 2.0 * (target - env.target_lower) / self.span - 1.0
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    def _shifted(self, knots: FloatArray) -> FloatArray:
+        """The knots of the same corrections one control step later (the last one held)."""
+        c = self.config
+        return _between(knots[None], (np.arange(self.knots) * c.knot_steps + 1) / c.knot_steps)[0]
+
+
+def _between(knots: FloatArray, t: FloatArray) -> FloatArray:
+    """Knots ``(n, k, nu)`` evaluated at knot times ``t``, linear in between, held past the end."""
+    k = knots.shape[1]
+    i0 = np.minimum(np.floor(t).astype(int), k - 1)
+    i1 = np.minimum(i0 + 1, k - 1)
+    w = (t - np.floor(t))[None, :, None]
+    return cast(FloatArray, knots[:, i0] * (1.0 - w) + knots[:, i1] * w)

@@ -1,0 +1,110 @@
+"""Sampling MPC around the reference's actions: its model is the simulator, its cost the
+environment's tracking errors, and without perturbations it replays the reference."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from predyn.rl.mpc import MPCConfig, SamplingMPC
+from predyn.rl.scenarios import Scenario, make_scenario_env, scenario_from_reference
+
+OPTIONS = {"control_frequency_hz": 25, "reset_noise_rad": 0.0}
+SMALL = MPCConfig(samples=4, horizon=6, knot_steps=2, sigma_rad=0.05)
+
+
+def _slot(reference, noise=0.0):
+    options = {**OPTIONS, "reset_noise_rad": noise}
+    return make_scenario_env("aim", scenario_from_reference(reference), False, "first", **options)
+
+
+def test_predictions_are_the_simulators_steps(training_reference):
+    """The rolled-out state after each control step is the environment's after that step."""
+    slot = _slot(training_reference, noise=0.01)
+    slot.env.reset(seed=3)
+    mpc = SamplingMPC(slot, SMALL)
+    rng = np.random.default_rng(0)
+    corrections = rng.uniform(-0.05, 0.05, (2, SMALL.horizon, slot.unwrapped.model.nu))
+    controls = mpc.controls(slot.unwrapped.step_count, corrections)
+    predicted = mpc.predict(controls)
+    assert predicted.shape[:2] == (2, SMALL.horizon)
+    u = slot.unwrapped
+    lower, span = u.target_lower, u.target_upper - u.target_lower
+    for k in range(SMALL.horizon):
+        action = (2.0 * (controls[1, k] - lower) / span - 1.0).astype(np.float32)
+        slot.env.step(action)
+        # Within the float32 rounding of the environment's actions.
+        np.testing.assert_allclose(
+            predicted[1, k, 1 : 1 + u.model.nq], u.data.qpos, rtol=0, atol=1e-5
+        )
+        np.testing.assert_allclose(predicted[1, k, 0], u.data.time, rtol=0, atol=1e-12)
+
+
+def test_cost_is_the_environments_tracking_error(training_reference):
+    """With the root weight alone, a one-step cost is the squared root error the environment
+    reports after that step (the reference row one step ahead)."""
+    slot = _slot(training_reference, noise=0.01)
+    slot.env.reset(seed=1)
+    u = slot.unwrapped
+    for _ in range(3):  # away from the first frame
+        slot.env.step(slot.actions[u.step_count])
+    config = MPCConfig(
+        samples=1, horizon=1, end_effector_weight=0.0, joint_weight=0.0, margin_weight=0.0
+    )
+    mpc = SamplingMPC(slot, config)
+    corrections = np.full((1, 1, u.model.nu), 0.02)
+    controls = mpc.controls(u.step_count, corrections)
+    cost = mpc.costs(u.step_count, mpc.predict(controls))
+    lower, span = u.target_lower, u.target_upper - u.target_lower
+    slot.env.step((2.0 * (controls[0, 0] - lower) / span - 1.0).astype(np.float32))
+    root = u.tracking_errors()["root"]
+    assert root > 1e-4
+    assert cost[0] == pytest.approx(config.root_weight * root**2, rel=1e-6)
+
+
+def test_without_perturbations_it_replays_the_reference_actions(training_reference):
+    slot = _slot(training_reference)
+    slot.env.reset(seed=0)
+    mpc = SamplingMPC(slot, dataclasses.replace(SMALL, sigma_rad=0.0))
+    u = slot.unwrapped
+    for _ in range(5):
+        own = slot.actions[u.step_count]
+        action = mpc.act()
+        np.testing.assert_allclose(action, own, rtol=0, atol=1e-6)
+        assert np.all(mpc.last_costs == mpc.last_costs[0])
+        slot.env.step(action)
+
+
+def test_the_best_sample_is_played_and_moved_on_as_the_nominal(training_reference):
+    slot = _slot(training_reference)
+    slot.env.reset(seed=0)
+    mpc = SamplingMPC(slot, SMALL)
+    u = slot.unwrapped
+    knots = np.random.default_rng(2).normal(0.0, 0.1, (1, mpc.knots, u.model.nu))
+    # The shifted knots are the corrections one step later at the knots' times (in between,
+    # a linear interpolation of those, as a spline's knots are moved on).
+    at_knots = np.arange(0, SMALL.horizon - 1, SMALL.knot_steps)
+    now, later = mpc.sequences(knots)[0], mpc.sequences(mpc._shifted(knots[0])[None])[0]
+    np.testing.assert_allclose(later[at_knots], now[at_knots + 1], rtol=0, atol=1e-12)
+    for _ in range(3):
+        step = u.step_count
+        action = mpc.act()
+        best = mpc.last_controls[int(np.argmin(mpc.last_costs))]
+        played = u.target_lower + 0.5 * (action.astype(float) + 1.0) * (
+            u.target_upper - u.target_lower
+        )
+        np.testing.assert_allclose(played, best[0], rtol=0, atol=1e-5)
+        nominal = mpc.controls(step + 1, mpc.sequences(mpc.nominal[None]))[0]
+        np.testing.assert_allclose(nominal[at_knots], best[at_knots + 1], rtol=0, atol=1e-12)
+        slot.env.step(action)
+
+
+def test_bad_options_are_refused(training_reference):
+    for bad in ({"samples": 0}, {"horizon": 0}, {"knot_steps": 0}, {"sigma_rad": -0.1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            MPCConfig(**bad)
+    no_reference = make_scenario_env("aim", Scenario(target=(10.0, 0.0, 1.45)), False, **OPTIONS)
+    with pytest.raises(ValueError, match="reference's own actions"):
+        SamplingMPC(no_reference)
