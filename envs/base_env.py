@@ -366,6 +366,16 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             com[i] = scratch.subtree_com[self.pelvis]
         self._ref_qpos, self._ref_qvel, self._ref_ee, self._ref_com = qpos, qvel, ee, com
 
+    def reference_track(self) -> tuple[FloatArray, FloatArray]:
+        """The reference at each control step (the last past its end), as tracked.
+
+        ``qpos`` ``(steps, nq)`` and the end-effector sites' positions ``(steps, sites, 3)``,
+        m: what :meth:`tracking_errors` measures the state against.
+        """
+        if self.reference is None:
+            raise ValueError("the environment has no reference to track")
+        return self._ref_qpos, self._ref_ee
+
     def _reference_features(self, step: int) -> dict[str, FloatArray]:
         i = min(step, len(self._ref_qpos) - 1)
         return {

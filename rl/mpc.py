@@ -85,6 +85,7 @@ class SamplingMPC:
         self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self._rollout_data = [mujoco.MjData(env.model)]
         self._kinematics = mujoco.MjData(env.model)
+        self._ref_qpos, self._ref_ee = env.reference_track()
         self.reset()
 
     def reset(self) -> None:
@@ -127,16 +128,17 @@ class SamplingMPC:
         """Tracking cost of each predicted sequence of states from control step ``step``."""
         env, c = self.env, self.config
         m, kin = env.model, self._kinematics
-        last = len(env._ref_qpos) - 1
+        ref_qpos, ref_ee = self._ref_qpos, self._ref_ee
+        last = len(ref_qpos) - 1
         total = np.zeros(states.shape[0])
         for b in range(states.shape[0]):
             for k in range(states.shape[1]):
                 kin.qpos[:] = states[b, k, 1 : 1 + m.nq]  # after the state's time
                 mujoco.mj_kinematics(m, kin)
                 row = min(step + k + 1, last)
-                ee = np.linalg.norm(kin.site_xpos[env.ee_sites] - env._ref_ee[row], axis=1)
-                root = float(np.linalg.norm(kin.qpos[:3] - env._ref_qpos[row, :3]))
-                q = kin.qpos[7:] - env._ref_qpos[row, 7:]
+                ee = np.linalg.norm(kin.site_xpos[env.ee_sites] - ref_ee[row], axis=1)
+                root = float(np.linalg.norm(kin.qpos[:3] - ref_qpos[row, :3]))
+                q = kin.qpos[7:] - ref_qpos[row, 7:]
                 worst = max(root, float(ee.max()))
                 total[b] += (
                     c.root_weight * root**2
