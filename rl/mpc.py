@@ -59,9 +59,16 @@ class MPCConfig:
     """Weight of the excess over ``margin_m``, per m^2 and control step."""
     seed: int = 0
     """Seed of the perturbations."""
+    threads: int = 1
+    """Threads of the rollouts (``mujoco.rollout`` shares the samples among them)."""
 
     def __post_init__(self) -> None:
-        whole = {"samples": self.samples, "horizon": self.horizon, "knot_steps": self.knot_steps}
+        whole = {
+            "samples": self.samples,
+            "horizon": self.horizon,
+            "knot_steps": self.knot_steps,
+            "threads": self.threads,
+        }
         for name, value in whole.items():
             if value < 1:
                 raise ValueError(f"{name}: {value} is not allowed; use a whole number >= 1")
@@ -83,7 +90,7 @@ class SamplingMPC:
         self.base_ctrl = env.target_lower + 0.5 * (slot.actions.astype(float) + 1.0) * self.span
         self.knots = self.config.horizon // self.config.knot_steps + 1
         self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        self._rollout_data = [mujoco.MjData(env.model)]
+        self._rollout_data = [mujoco.MjData(env.model) for _ in range(self.config.threads)]
         self._kinematics = mujoco.MjData(env.model)
         self._ref_qpos, self._ref_ee = env.reference_track()
         self.reset()

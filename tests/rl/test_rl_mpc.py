@@ -20,11 +20,12 @@ def _slot(reference, noise=0.0):
     return make_scenario_env("aim", scenario_from_reference(reference), False, "first", **options)
 
 
-def test_predictions_are_the_simulators_steps(training_reference):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_predictions_are_the_simulators_steps(training_reference, threads):
     """The rolled-out state after each control step is the environment's after that step."""
     slot = _slot(training_reference, noise=0.01)
     slot.env.reset(seed=3)
-    mpc = SamplingMPC(slot, SMALL)
+    mpc = SamplingMPC(slot, dataclasses.replace(SMALL, threads=threads))
     rng = np.random.default_rng(0)
     corrections = rng.uniform(-0.05, 0.05, (2, SMALL.horizon, slot.unwrapped.model.nu))
     controls = mpc.controls(slot.unwrapped.step_count, corrections)
@@ -102,7 +103,8 @@ def test_the_best_sample_is_played_and_moved_on_as_the_nominal(training_referenc
 
 
 def test_bad_options_are_refused(training_reference):
-    for bad in ({"samples": 0}, {"horizon": 0}, {"knot_steps": 0}, {"sigma_rad": -0.1}):
+    options = ("samples", "horizon", "knot_steps", "threads")
+    for bad in [{name: 0} for name in options] + [{"sigma_rad": -0.1}]:
         with pytest.raises(ValueError, match=next(iter(bad))):
             MPCConfig(**bad)
     no_reference = make_scenario_env("aim", Scenario(target=(10.0, 0.0, 1.45)), False, **OPTIONS)
