@@ -9,11 +9,12 @@ between knots every ``knot_steps`` steps; the first sequence is the nominal, the
 best shifted by one step), rolls each out from the environment's exact physics state with
 :func:`mujoco.rollout.rollout` (the simulator is its own model), scores each by how far the
 root, the end-effector sites and the joint angles get from the reference, and plays the first
-step of the best.
+step of the best (or, with a ``temperature``, of the samples' mean weighted by their costs,
+as MPPI does).
 
-It is an expert, not a policy: it needs the reference and about 0.2-0.5 s of simulation per
-control step. What it shows is whether the simulator can follow a reference with feedback
-at all, and its actions are labels a policy can learn from.
+It is an expert, not a policy: it needs the reference and, on the kneel with 32-64 samples,
+0.3-1 s of simulation per control step. What it shows is whether the simulator can follow a
+reference with feedback at all, and its actions are candidate labels for a policy.
 """
 
 from __future__ import annotations
@@ -57,6 +58,11 @@ class MPCConfig:
     square of the excess (the environment ends an episode at 0.5 m)."""
     margin_weight: float = 50.0
     """Weight of the excess over ``margin_m``, per m^2 and control step."""
+    temperature: float | None = None
+    """``None``: play the best sample (predictive sampling). A value: play the samples' mean
+    weighted by ``exp(-(cost - least) / (temperature * (median - least)))`` (MPPI, the
+    temperature relative to the samples' spread of costs), which moves less from step to
+    step than the best of random draws."""
     seed: int = 0
     """Seed of the perturbations."""
     threads: int = 1
@@ -74,6 +80,8 @@ class MPCConfig:
                 raise ValueError(f"{name}: {value} is not allowed; use a whole number >= 1")
         if self.sigma_rad < 0.0 or self.max_correction_rad < 0.0:
             raise ValueError("sigma_rad, max_correction_rad: use values >= 0 rad")
+        if self.temperature is not None and not self.temperature > 0.0:
+            raise ValueError(f"temperature: {self.temperature} is not allowed; use a value > 0")
 
 
 class SamplingMPC:
@@ -156,7 +164,7 @@ class SamplingMPC:
         return total
 
     def act(self) -> NDArray[np.float32]:
-        """The environment action of the best sampled sequence at the present step."""
+        """The environment action at the present step: the first of the chosen sequence."""
         c, env = self.config, self.env
         step = env.step_count
         shape = (c.samples, self.knots, env.model.nu)
@@ -166,11 +174,24 @@ class SamplingMPC:
         controls = self.controls(step, self.sequences(knots))
         self.last_controls = controls
         self.last_costs = self.costs(step, self.predict(controls))
-        best = int(np.argmin(self.last_costs))
-        self.nominal = self._shifted(knots[best])
-        target = controls[best, 0]
+        weights = self.weights()
+        chosen = np.tensordot(weights, knots, axes=1)
+        self.nominal = self._shifted(chosen)
+        target = self.controls(step, self.sequences(chosen[None]))[0, 0]
         action = 2.0 * (target - env.target_lower) / self.span - 1.0
         return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    def weights(self) -> FloatArray:
+        """The samples' weights in the chosen sequence at the last step (they sum to 1)."""
+        costs, temperature = self.last_costs, self.config.temperature
+        least = float(costs.min())
+        if temperature is None:
+            weights = np.zeros_like(costs)
+            weights[int(np.argmin(costs))] = 1.0
+            return weights
+        spread = max(float(np.median(costs)) - least, 1e-12)
+        weights = np.exp(-(costs - least) / (temperature * spread))
+        return cast(FloatArray, weights / weights.sum())
 
     def _shifted(self, knots: FloatArray) -> FloatArray:
         """The knots of the same corrections one control step later (the last one held)."""

@@ -102,9 +102,38 @@ def test_the_best_sample_is_played_and_moved_on_as_the_nominal(training_referenc
         slot.env.step(action)
 
 
+def test_with_a_temperature_the_weighted_mean_of_the_samples_is_played(training_reference):
+    """MPPI: a cold temperature plays the best sample, as without one; a hot one the samples'
+    plain mean (exact where no sample's servo target is clipped to its joint's range)."""
+
+    def first_action(temperature):
+        slot = _slot(training_reference)
+        slot.env.reset(seed=0)
+        mpc = SamplingMPC(slot, dataclasses.replace(SMALL, temperature=temperature))
+        return mpc, slot.unwrapped, mpc.act()
+
+    best, _, best_action = first_action(None)
+    cold, _, cold_action = first_action(1e-9)
+    np.testing.assert_array_equal(cold_action, best_action)
+    np.testing.assert_array_equal(cold.weights(), best.weights())
+    assert best.weights().sum() == 1.0 and np.count_nonzero(best.weights()) == 1
+    hot, u, hot_action = first_action(1e12)
+    weights = hot.weights()
+    assert weights.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(weights, 1.0 / SMALL.samples, rtol=1e-6)
+    first = hot.last_controls[:, 0]
+    inside = np.all((first > u.target_lower) & (first < u.target_upper), axis=0)
+    assert inside.sum() > 40
+    played = u.target_lower + 0.5 * (hot_action.astype(float) + 1.0) * (
+        u.target_upper - u.target_lower
+    )
+    np.testing.assert_allclose(played[inside], first.mean(axis=0)[inside], rtol=0, atol=1e-5)
+    assert np.abs(played - first[int(np.argmin(hot.last_costs))]).max() > 1e-3
+
+
 def test_bad_options_are_refused(training_reference):
     options = ("samples", "horizon", "knot_steps", "threads")
-    for bad in [{name: 0} for name in options] + [{"sigma_rad": -0.1}]:
+    for bad in [{name: 0} for name in options] + [{"sigma_rad": -0.1}, {"temperature": 0.0}]:
         with pytest.raises(ValueError, match=next(iter(bad))):
             MPCConfig(**bad)
     no_reference = make_scenario_env("aim", Scenario(target=(10.0, 0.0, 1.45)), False, **OPTIONS)
