@@ -2,13 +2,14 @@
 
 Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/mpc_tracking.py TASK REF_OR_DATASET
 [--noisy-starts 1] [--samples 32] [--horizon 20] [--sigma 0.05] [--joint-weight 0.5]
-[--threads 1] [--out FILE.json]``. For each reference, episodes at the task's training
-frequency with the episodes of training (the task, then a 1.5 s hold): from its first frame
-and ``--noisy-starts`` more with the environments' start noise (seeds 1..N), each played
-twice: with the reference's own actions (:func:`predyn.rl.scenarios.reference_actions`) and
-with :class:`predyn.rl.mpc.SamplingMPC` correcting them. Each line gives the steps of the
-episode, how it ended (as ``predyn eval`` says it), the mean joint tracking error and, for the
-MPC, the seconds of planning per control step.
+[--threads 1] [--temperature T] [--out FILE.json]``. For each reference, episodes at the
+task's training frequency with the episodes of training (the task, then a 1.5 s hold): from
+its first frame and ``--noisy-starts`` more with the environments' start noise (seeds 1..N),
+each played twice: with the reference's own actions
+(:func:`predyn.rl.scenarios.reference_actions`) and with :class:`predyn.rl.mpc.SamplingMPC`
+correcting them. Each line gives the steps of the episode, how it ended (as ``predyn eval``
+says it), the mean joint tracking error and, for the MPC, the seconds of planning per control
+step.
 """
 
 from __future__ import annotations
@@ -80,6 +81,7 @@ def main() -> None:
     parser.add_argument("--sigma", type=float, default=MPCConfig.sigma_rad)
     parser.add_argument("--joint-weight", type=float, default=MPCConfig.joint_weight)
     parser.add_argument("--threads", type=int, default=MPCConfig.threads)
+    parser.add_argument("--temperature", type=float, help="play the samples' weighted mean")
     parser.add_argument("--out", type=Path, help="also write the episodes as JSON here")
     args = parser.parse_args()
     mpc = MPCConfig(
@@ -88,6 +90,7 @@ def main() -> None:
         sigma_rad=args.sigma,
         joint_weight=args.joint_weight,
         threads=args.threads,
+        temperature=args.temperature,
     )
     path = Path(args.reference)
     references = [str(s.reference) for s in load_dataset(path)] if path.is_dir() else [str(path)]
