@@ -41,6 +41,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
@@ -350,26 +351,13 @@ class EpisodeLog(BaseCallback):
         self._batch = []
 
 
-@dataclass(frozen=True)
-class LinearStepSize:
-    """A step size falling linearly from ``start`` at a run's first step to ``end`` at its last.
+def step_size(start: float, end: float | None) -> float | LinearSchedule:
+    """PPO's ``learning_rate``: ``start`` throughout, or falling linearly to ``end`` over the run.
 
-    stable-baselines3 calls it with the share of the run still to go (1 at the start, 0 at
-    the end), counted over the run's ``total_timesteps``, so a resumed run goes on where it
-    stopped.
+    stable-baselines3 evaluates a schedule at the share of the run still to go, counted over
+    the run's ``total_timesteps``, so a resumed run goes on along the same line.
     """
-
-    start: float
-    end: float
-
-    def __call__(self, remaining: float) -> float:
-        """The step size with ``remaining`` (1 to 0) of the run to go."""
-        return self.end + (self.start - self.end) * remaining
-
-
-def step_size(start: float, end: float | None) -> float | LinearStepSize:
-    """PPO's ``learning_rate``: ``start`` throughout, or falling linearly to ``end``."""
-    return start if end is None else LinearStepSize(start, end)
+    return start if end is None else LinearSchedule(start, end, 1.0)
 
 
 class CriticWarmup(BaseCallback):
