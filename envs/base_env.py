@@ -313,11 +313,28 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             m.actuator_ctrlrange[:, 0] = self.target_lower
             m.actuator_ctrlrange[:, 1] = self.target_upper
 
-    def _ctrl_from_action(self, action: NDArray[np.float32]) -> FloatArray:
+    def ctrl_from_action(self, action: NDArray[np.float32]) -> FloatArray:
+        """The actuators' ``ctrl`` of actions in ``[-1, 1]`` (any leading shape).
+
+        With the PD servos a servo target over the joint's range, rad; with torque actuation a
+        share of the joint's torque limit on the action's side, N m.
+        """
         a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
         if self.config.actuation == "pd":
             return self.target_lower + 0.5 * (a + 1.0) * (self.target_upper - self.target_lower)
         return np.where(a >= 0.0, a * self.torque_upper, -a * self.torque_lower)
+
+    def action_from_ctrl(self, ctrl: FloatArray) -> NDArray[np.float32]:
+        """The actions, clipped to ``[-1, 1]``, whose ``ctrl`` is ``ctrl``.
+
+        The inverse of :meth:`ctrl_from_action`.
+        """
+        c = np.asarray(ctrl, dtype=float)
+        if self.config.actuation == "pd":
+            a = 2.0 * (c - self.target_lower) / (self.target_upper - self.target_lower) - 1.0
+        else:
+            a = np.where(c >= 0.0, c / self.torque_upper, -c / self.torque_lower)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     def _default_target(self) -> tuple[float, float, float]:
         if self.reference is not None:
@@ -922,7 +939,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         """One control step: physics, contact re-partition and margins, reward, termination."""
         start = time.perf_counter()
         m, d = self.model, self.data
-        d.ctrl[:] = self._ctrl_from_action(action)
+        d.ctrl[:] = self.ctrl_from_action(action)
         qvel_before = d.qvel.copy()
         for _ in range(self.config.frame_skip):
             mujoco.mj_step2(m, d)

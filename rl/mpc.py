@@ -88,14 +88,13 @@ class SamplingMPC:
     """Predictive sampling of corrections to a scenario's reference actions (module docs)."""
 
     def __init__(self, slot: ScenarioSlot, config: MPCConfig | None = None) -> None:
-        if slot.actions is None or slot.table is None:
+        if slot.actions is None:
             raise ValueError("the MPC corrects a reference's own actions: the scenario has none")
         self.config = config or MPCConfig()
         self.env = cast(PredynEnv, slot.unwrapped)
         env = self.env
-        self.span = env.target_upper - env.target_lower
-        # The reference's servo targets per control step, rad.
-        self.base_ctrl = env.target_lower + 0.5 * (slot.actions.astype(float) + 1.0) * self.span
+        self.base_ctrl = env.ctrl_from_action(slot.actions)
+        """The reference's servo targets per control step, rad."""
         self.knots = self.config.horizon // self.config.knot_steps + 1
         self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self._rollout_data = [mujoco.MjData(env.model) for _ in range(self.config.threads)]
@@ -177,9 +176,7 @@ class SamplingMPC:
         weights = self.weights()
         chosen = np.tensordot(weights, knots, axes=1)
         self.nominal = self._shifted(chosen)
-        target = self.controls(step, self.sequences(chosen[None]))[0, 0]
-        action = 2.0 * (target - env.target_lower) / self.span - 1.0
-        return np.clip(action, -1.0, 1.0).astype(np.float32)
+        return env.action_from_ctrl(self.controls(step, chosen[None, :1])[0, 0])
 
     def weights(self) -> FloatArray:
         """The samples' weights in the chosen sequence at the last step (they sum to 1)."""

@@ -166,9 +166,7 @@ def reference_actions(env: PredynEnv, table: ReferenceTable) -> NDArray[np.float
     kd = kp * env.config.pd_damping_s
     tau = table.joint_torques + env.config.armature_kgm2 * table.joint_accelerations
     target = table.joint_angles + (tau + kd * table.joint_velocities) / kp
-    span = env.target_upper - env.target_lower
-    action = 2.0 * (target - env.target_lower) / span - 1.0
-    return np.clip(action, -1.0, 1.0).astype(np.float32)
+    return env.action_from_ctrl(target)
 
 
 class JointTracking(gym.Wrapper[FloatArray, Any, FloatArray, Any]):

@@ -262,3 +262,19 @@ def test_sight_observation_is_the_target_direction_off_the_sight_line():
     assert abs(u.sight_features()[0]) < 1e-9 and u.sight_features()[1] > 0.04
     with pytest.raises(InvalidEnvOption, match="sight_observation: 'yes' is not allowed"):
         gym.make("predyn/Aim-v0", sight_observation="yes")
+
+
+@pytest.mark.parametrize("actuation", ["pd", "torque"])
+def test_action_from_ctrl_inverts_ctrl_from_action(actuation):
+    env = gym.make("predyn/Aim-v0", actuation=actuation).unwrapped
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (5, env.model.nu)).astype(np.float32)
+    ctrl = env.ctrl_from_action(actions)
+    assert ctrl.shape == actions.shape
+    np.testing.assert_allclose(env.action_from_ctrl(ctrl), actions, rtol=0, atol=1e-6)
+    # Past the ranges, the actions are clipped to [-1, 1].
+    lower, upper = env.ctrl_from_action(-np.ones(env.model.nu)), env.ctrl_from_action(
+        np.ones(env.model.nu)
+    )
+    np.testing.assert_array_equal(env.action_from_ctrl(upper + 1.0), np.ones(env.model.nu))
+    np.testing.assert_array_equal(env.action_from_ctrl(lower - 1.0), -np.ones(env.model.nu))
+    env.close()

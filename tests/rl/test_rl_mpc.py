@@ -32,10 +32,8 @@ def test_predictions_are_the_simulators_steps(training_reference, threads):
     predicted = mpc.predict(controls)
     assert predicted.shape[:2] == (2, SMALL.horizon)
     u = slot.unwrapped
-    lower, span = u.target_lower, u.target_upper - u.target_lower
     for k in range(SMALL.horizon):
-        action = (2.0 * (controls[1, k] - lower) / span - 1.0).astype(np.float32)
-        slot.env.step(action)
+        slot.env.step(u.action_from_ctrl(controls[1, k]))
         # Within the float32 rounding of the environment's actions.
         np.testing.assert_allclose(
             predicted[1, k, 1 : 1 + u.model.nq], u.data.qpos, rtol=0, atol=1e-5
@@ -58,8 +56,7 @@ def test_cost_is_the_environments_tracking_error(training_reference):
     corrections = np.full((1, 1, u.model.nu), 0.02)
     controls = mpc.controls(u.step_count, corrections)
     cost = mpc.costs(u.step_count, mpc.predict(controls))
-    lower, span = u.target_lower, u.target_upper - u.target_lower
-    slot.env.step((2.0 * (controls[0, 0] - lower) / span - 1.0).astype(np.float32))
+    slot.env.step(u.action_from_ctrl(controls[0, 0]))
     root = u.tracking_errors()["root"]
     assert root > 1e-4
     assert cost[0] == pytest.approx(config.root_weight * root**2, rel=1e-6)
@@ -93,9 +90,7 @@ def test_the_best_sample_is_played_and_moved_on_as_the_nominal(training_referenc
         step = u.step_count
         action = mpc.act()
         best = mpc.last_controls[int(np.argmin(mpc.last_costs))]
-        played = u.target_lower + 0.5 * (action.astype(float) + 1.0) * (
-            u.target_upper - u.target_lower
-        )
+        played = u.ctrl_from_action(action)
         np.testing.assert_allclose(played, best[0], rtol=0, atol=1e-5)
         nominal = mpc.controls(step + 1, mpc.sequences(mpc.nominal[None]))[0]
         np.testing.assert_allclose(nominal[at_knots], best[at_knots + 1], rtol=0, atol=1e-12)
@@ -124,9 +119,7 @@ def test_with_a_temperature_the_weighted_mean_of_the_samples_is_played(training_
     first = hot.last_controls[:, 0]
     inside = np.all((first > u.target_lower) & (first < u.target_upper), axis=0)
     assert inside.sum() > 40
-    played = u.target_lower + 0.5 * (hot_action.astype(float) + 1.0) * (
-        u.target_upper - u.target_lower
-    )
+    played = u.ctrl_from_action(hot_action)
     np.testing.assert_allclose(played[inside], first.mean(axis=0)[inside], rtol=0, atol=1e-5)
     assert np.abs(played - first[int(np.argmin(hot.last_costs))]).max() > 1e-3
 

@@ -49,7 +49,7 @@ def test_a_whole_correction_moves_every_servo_target_by_residual_rad(training_re
     u = slot.unwrapped
     slot.env.reset(seed=0)
     for _ in range(3):
-        base = u._ctrl_from_action(slot.actions[u.step_count])
+        base = u.ctrl_from_action(slot.actions[u.step_count])
         slot.env.step(np.full(49, sign, dtype=np.float32))
         expected = np.clip(base + sign * 0.25, u.target_lower, u.target_upper)
         np.testing.assert_allclose(u.data.ctrl, expected, rtol=0, atol=1e-5)
