@@ -26,7 +26,7 @@ import numpy as np
 
 from predyn.envs.env_config import EnvConfig
 from predyn.rl.config import load_train_config
-from predyn.rl.dataset import load_dataset
+from predyn.rl.dataset import reference_samples
 from predyn.rl.evaluate import end_reason
 from predyn.rl.mpc import MPCConfig, SamplingMPC
 from predyn.rl.scenarios import make_scenario_env, scenario_from_reference
@@ -74,7 +74,7 @@ def episode(task: str, reference: str, seed: int, mpc: MPCConfig | None) -> dict
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("task", choices=("aim", "kneel", "prone"))
-    parser.add_argument("reference", help="a reference .npz or a dataset folder")
+    parser.add_argument("reference", help="a reference .npz, a solve's folder or a dataset folder")
     parser.add_argument("--noisy-starts", type=int, default=1)
     parser.add_argument("--samples", type=int, default=MPCConfig.samples)
     parser.add_argument("--horizon", type=int, default=MPCConfig.horizon)
@@ -92,8 +92,7 @@ def main() -> None:
         threads=args.threads,
         temperature=args.temperature,
     )
-    path = Path(args.reference)
-    references = [str(s.reference) for s in load_dataset(path)] if path.is_dir() else [str(path)]
+    references = [str(s.reference) for s in reference_samples([args.reference])]
     rows = []
     for reference in references:
         name = Path(reference).parent.name
