@@ -102,10 +102,14 @@ class SamplingMPC:
         self._ref_qpos, self._ref_ee = env.reference_track()
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the nominal sequence and restart the perturbations' seed (a new episode)."""
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the nominal sequence and restart the perturbations (a new episode).
+
+        ``seed`` draws them anew (``None``: the configuration's ``seed``, the same draws as
+        the last episode's).
+        """
         self.nominal = np.zeros((self.knots, self.env.model.nu))
-        self.rng = np.random.default_rng(self.config.seed)
+        self.rng = np.random.default_rng(self.config.seed if seed is None else seed)
         self.last_costs: FloatArray = np.zeros(0)
         """The sampled sequences' costs at the last step (the nominal's first)."""
         self.last_controls: FloatArray = np.zeros((0, self.config.horizon, self.env.model.nu))
