@@ -170,6 +170,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         ("total_timesteps", args.timesteps),
         ("seed", args.seed),
         ("bc.episodes", args.bc_episodes),
+        ("bc.expert", args.bc_expert),
+        ("bc.rounds", args.bc_rounds),
         ("n_envs", args.envs),
     ):
         if value is not None:
@@ -353,7 +355,19 @@ def add_subcommands(subparsers: Any) -> None:
     p.add_argument(
         "--bc-episodes",
         type=int,
-        help="episodes of reference actions for behaviour cloning (0: none)",
+        help="episodes of the expert's actions for behaviour cloning (0: none), and of each "
+        "DAgger round",
+    )
+    p.add_argument(
+        "--bc-expert",
+        choices=("reference", "mpc"),
+        help="whose actions the cloning fits: the reference's own (default) or the sampling "
+        "MPC's, planned on the simulator from each state (bc.mpc.* options; slow)",
+    )
+    p.add_argument(
+        "--bc-rounds",
+        type=nonnegative_int,
+        help="DAgger rounds after the first fit, the policy driving and the MPC labelling",
     )
     p.add_argument(
         "--set",

@@ -27,6 +27,7 @@ from predyn.envs.env_config import (
     EnvConfig,
 )
 from predyn.envs.tasks import TASKS
+from predyn.rl.mpc import MPCConfig
 
 TRAIN_CONFIG_FOLDER = "train"
 """Folder of ``predyn.configs`` that holds the named training configurations."""
@@ -108,13 +109,30 @@ class PPOConfig:
 
 @dataclass(frozen=True)
 class BCConfig:
-    """Behaviour cloning of the policy mean on reference (observation, action) pairs."""
+    """Behaviour cloning of the policy mean on an expert's (observation, action) pairs."""
 
     episodes: int = 0
-    """Episodes of reference actions played to collect pairs; 0 switches cloning off."""
+    """Episodes the expert plays to collect pairs (and, with ``rounds``, episodes of each
+    DAgger round); 0 switches cloning off."""
+    expert: Literal["reference", "mpc"] = "reference"
+    """Whose actions label the states: ``reference``, the reference's own actions at each
+    step (the solver's feed-forward, blind to the state); ``mpc``, the sampling MPC's
+    (:mod:`predyn.rl.mpc`, options ``mpc``), planned on the simulator from each state: about
+    0.3-1 s per step on the kneel, so tens of episodes, not hundreds."""
+    rounds: int = 0
+    """DAgger rounds after the first fit (``expert: mpc``): each plays ``episodes`` episodes
+    in which the policy acts at a share ``1 - expert_share`` of the steps, the expert labels
+    every state, and the policy is fitted again to all pairs so far."""
+    expert_share: float = 0.5
+    """In DAgger rounds, the share of steps at which the expert's action is played instead of
+    the policy's (0: the policy alone drives; the expert still labels every state)."""
+    mpc: MPCConfig = field(default_factory=lambda: MPCConfig(temperature=0.2))
+    """The MPC expert's options (``bc.mpc.samples``, ``bc.mpc.temperature``...): by default
+    32 samples and the cost-weighted mean at temperature 0.2, which follows every kneel
+    reference where the best sample does not."""
     action_noise: float = 0.05
     """Noise on the played (not the labelled) actions, so the pairs cover states near the
-    reference, in normalised action units."""
+    expert's path, in normalised action units."""
     epochs: int = 30
     """Passes over the collected pairs."""
     learning_rate: float = 1e-3
@@ -291,7 +309,10 @@ def _apply(cls: type, base: Any, overrides: Mapping[str, Any], prefix: str) -> A
                 # A mapping given again (reward_scales.aim=2) changes or adds entries.
                 coerced = {**current, **coerced}
             changes[key] = coerced
-    return dataclasses.replace(base, **changes)
+    try:
+        return dataclasses.replace(base, **changes)
+    except ValueError as err:  # a dataclass that checks its own fields (MPCConfig)
+        raise InvalidTrainConfig(f"{prefix}{err}") from None
 
 
 def _check(config: TrainConfig) -> TrainConfig:
@@ -330,6 +351,22 @@ def _check(config: TrainConfig) -> TrainConfig:
     if config.bc.episodes < 0 or config.normalizer_steps < 0 or config.ppo.critic_warmup_steps < 0:
         raise InvalidTrainConfig(
             "bc.episodes, normalizer_steps, ppo.critic_warmup_steps: use a whole number >= 0"
+        )
+    bc = config.bc
+    if bc.rounds < 0:
+        raise InvalidTrainConfig(f"bc.rounds: {bc.rounds} is not allowed; use a whole number >= 0")
+    if bc.rounds > 0 and bc.expert != "mpc":
+        raise InvalidTrainConfig(
+            "bc.rounds: DAgger needs an expert that answers at the states the policy visits; "
+            "the reference's actions do not look at the state (set bc.expert: mpc)"
+        )
+    if not 0.0 <= bc.expert_share <= 1.0:
+        raise InvalidTrainConfig(
+            f"bc.expert_share: {bc.expert_share} is not allowed; use a share in [0, 1]"
+        )
+    if bc.expert == "mpc" and not config.references:
+        raise InvalidTrainConfig(
+            "bc.expert: the MPC corrects the reference's own actions; give references"
         )
     rates = {"ppo.learning_rate": config.ppo.learning_rate}
     if config.ppo.learning_rate_end is not None:

@@ -22,6 +22,7 @@ noise on the played actions (behaviour cloning); PPO then starts from it.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import re
@@ -38,13 +39,20 @@ import yaml
 from numpy.typing import NDArray
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
-from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
+from predyn.rl.cloning import (
+    Pairs,
+    ReferenceExpert,
+    collect_pairs,
+    episode_figures,
+    expert_of,
+    fit_mean,
+)
 from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config, to_dict
 from predyn.rl.dataset import reference_samples
 from predyn.rl.scenarios import Scenario, ScenarioEnv, scenario_from_reference
@@ -58,6 +66,7 @@ CHECKPOINT_PREFIX = "ppo"
 POLICY_FILE = "policy.zip"
 POLICY_META = "policy.json"
 CONFIG_FILE = "config.yaml"
+CLONING_FOLDER = "cloning"
 RESUMABLE_CHANGES = ("total_timesteps", "checkpoint_every")
 """Options a resumed run may change."""
 
@@ -173,13 +182,6 @@ def _hold_action(env: ScenarioEnv) -> NDArray[np.float32]:
     return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
-def _reference_action(env: ScenarioEnv) -> NDArray[np.float32] | None:
-    slot = env.current
-    if slot.actions is None:
-        return None
-    return slot.actions[min(slot.unwrapped.step_count, len(slot.actions) - 1)]
-
-
 def rollout_pairs(
     env: ScenarioEnv, steps: int, noise: float, rng: np.random.Generator
 ) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
@@ -193,7 +195,7 @@ def rollout_pairs(
     observations, labels = [], []
     obs, _ = env.reset()
     for _ in range(steps):
-        label = _reference_action(env)
+        label = ReferenceExpert().act(env.current)
         if label is None:
             label = _hold_action(env)
         observations.append(obs)
@@ -224,65 +226,112 @@ def observation_statistics(
     return mean.tolist(), std.tolist(), labels.mean(axis=0)
 
 
+def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
+    """What a cloning round's pairs depend on: the run's options and the round's index.
+
+    Neither the run's length nor the number of rounds after this one: a rerun with more
+    rounds reads the rounds it has and plays the new ones.
+    """
+    options = {k: v for k, v in to_dict(config).items() if k not in RESUMABLE_CHANGES}
+    options["bc"] = {k: v for k, v in options["bc"].items() if k != "rounds"}
+    text = json.dumps({"round": round_index, "options": options}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def behaviour_cloning(
     model: PPO,
     config: TrainConfig,
     scenarios: Sequence[Scenario],
     progress: Callable[[str], object] = print,
+    folder: Path | None = None,
 ) -> dict[str, Any]:
-    """Fit the policy mean to reference actions (see the module docstring); figures."""
+    """Fit the policy mean to an expert's actions, then DAgger rounds (``bc``); figures.
+
+    Round 0 plays ``bc.episodes`` episodes of the expert (``bc.expert``) with noise on the
+    played actions; each of ``bc.rounds`` more plays as many with the policy acting at a share
+    ``1 - bc.expert_share`` of the steps, the expert labelling every state
+    (:mod:`predyn.rl.cloning`). After each round the policy mean is fitted to all pairs so far.
+    With ``folder``, each round's pairs are written there (``round_<r>.npz``) and a rerun of
+    the same options (``bc.rounds`` may grow) reads them instead of playing the round again.
+
+    Raises:
+        InvalidTrainConfig: no pair collected (no reference to imitate).
+    """
+    bc = config.bc
     start = time.perf_counter()
     env = make_scenario_env(config, scenarios)
     env.reset(seed=config.seed + 2)
     rng = np.random.default_rng(config.seed + 2)
-    observations, labels = [], []
-    for _ in range(config.bc.episodes):
-        obs, _ = env.reset()
-        done = False
-        while not done:
-            label = _reference_action(env)
-            if label is None:
-                break
-            observations.append(obs)
-            labels.append(env.current.policy_action(label))
-            played = np.clip(label + rng.normal(0.0, config.bc.action_noise, label.shape), -1, 1)
-            obs, _, terminated, truncated, _ = env.step(env.current.policy_action(played))
-            done = terminated or truncated
-    env.close()
-    if not observations:
-        raise InvalidTrainConfig("bc.episodes: behaviour cloning needs references to imitate")
-    policy = model.policy
-    policy.set_training_mode(True)
-    x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
-    y = torch.as_tensor(np.asarray(labels), dtype=torch.float32)
-    optimizer = torch.optim.Adam(policy.parameters(), lr=config.bc.learning_rate)
-    generator = torch.Generator().manual_seed(config.seed)
+    expert = expert_of(bc.expert, bc.mpc)
+    if bc.expert == "mpc":
+        progress(
+            f"behaviour cloning on the MPC's actions ({bc.mpc.samples} samples per step): "
+            f"{bc.episodes} episodes, then {bc.rounds} DAgger round(s) of as many"
+        )
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+    pairs = Pairs()
+    rounds: list[dict[str, Any]] = []
     loss_value = math.nan
-    for _ in range(config.bc.epochs):
-        order = torch.randperm(len(x), generator=generator)
-        total = 0.0
-        for begin in range(0, len(x), config.bc.batch_size):
-            index = order[begin : begin + config.bc.batch_size]
-            distribution = cast(DiagGaussianDistribution, policy.get_distribution(x[index]))
-            mean = distribution.distribution.mean
-            loss = torch.mean((mean - y[index]) ** 2)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            total += float(loss.detach()) * len(index)
-        loss_value = total / len(x)
-    policy.set_training_mode(False)
-    figures = {
-        "pairs": len(x),
-        "episodes": config.bc.episodes,
-        "final_mse": loss_value,
-        "seconds": time.perf_counter() - start,
-    }
+    for r in range(bc.rounds + 1):
+        round_start = time.perf_counter()
+        stamp = _cloning_stamp(config, r)
+        path = None if folder is None else folder / f"round_{r}.npz"
+        collected = Pairs.load(str(path), stamp) if path is not None and path.exists() else None
+        if collected is not None:
+            progress(f"  round {r}: {len(collected)} pairs read from {path}")
+        else:
+            collected = collect_pairs(
+                env,
+                expert,
+                bc.episodes,
+                bc.action_noise,
+                rng,
+                policy=None if r == 0 else model.policy,
+                expert_share=bc.expert_share,
+                progress=progress,
+                stage="expert" if r == 0 else f"round {r}",
+                first_seed=bc.mpc.seed + r * bc.episodes,
+            )
+            if path is not None and len(collected):
+                collected.save(str(path), stamp)
+        pairs.extend(collected)
+        if not len(pairs):
+            env.close()
+            raise InvalidTrainConfig("bc.episodes: behaviour cloning needs references to imitate")
+        observations, labels = pairs.arrays()
+        loss_value = fit_mean(
+            model.policy, observations, labels, bc.epochs, bc.learning_rate, bc.batch_size,
+            config.seed + r,
+        )
+        figures = {
+            "round": r,
+            **episode_figures(collected),
+            "pairs": len(pairs),
+            "final_mse": loss_value,
+            "seconds": time.perf_counter() - round_start,
+        }
+        rounds.append(figures)
+        if bc.rounds or bc.expert == "mpc":
+            progress(
+                f"  round {r}: {figures['completed']} of {figures['episodes']} episodes "
+                f"completed, {figures['mean_steps']:.0f} steps in the mean; fitted to "
+                f"{len(pairs)} pairs, mean squared action error {loss_value:.2e}"
+            )
+    env.close()
+    seconds = time.perf_counter() - start
     progress(
-        f"behaviour cloning: {len(x)} pairs, {config.bc.epochs} epochs, mean squared action "
-        f"error {loss_value:.2e} ({figures['seconds']:.1f} s)"
+        f"behaviour cloning: {len(pairs)} pairs, {bc.epochs} epochs, mean squared action "
+        f"error {loss_value:.2e} ({seconds:.1f} s)"
     )
-    return figures
+    return {
+        "expert": bc.expert,
+        "pairs": len(pairs),
+        "episodes": bc.episodes * (bc.rounds + 1),
+        "final_mse": loss_value,
+        "seconds": seconds,
+        "rounds": rounds,
+    }
 
 
 class EpisodeLog(BaseCallback):
@@ -543,7 +592,9 @@ def train(
                     action_net = cast(nn.Linear, model.policy.action_net)
                     action_net.bias.copy_(torch.as_tensor(initial_action))
             if config.bc.episodes > 0:
-                bc_figures = behaviour_cloning(model, config, scenarios, progress)
+                bc_figures = behaviour_cloning(
+                    model, config, scenarios, progress, out / CLONING_FOLDER if resume else None
+                )
     remaining = config.total_timesteps - model.num_timesteps
     log = EpisodeLog(out / "episodes.csv", progress, every=max(config.total_timesteps // 10, 1))
     start = time.perf_counter()

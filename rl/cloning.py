@@ -1,0 +1,235 @@
+"""Behaviour cloning of a policy's mean on an expert's actions, and DAgger rounds.
+
+An expert names the environment's action at the present state of a scenario:
+
+- :class:`ReferenceExpert`: the reference's own action at the step
+  (:func:`~predyn.rl.scenarios.reference_actions`), whatever the state: the solver's
+  feed-forward, the labels of plain behaviour cloning;
+- :class:`MPCExpert`: the action of a :class:`~predyn.rl.mpc.SamplingMPC` planned from the
+  present physics state: feedback, so it also answers at states off the reference, where a
+  policy that drifts needs an answer.
+
+:func:`collect_pairs` plays episodes and records, at every step, the observation and the
+expert's label in the policy's units (corrections with ``residual_rad``). The expert plays,
+with Gaussian noise on the played (not the labelled) action; given a policy, the policy's own
+mean action is played instead at a share of the steps, so the expert labels the states the
+policy visits (DAgger, Ross, Gordon and Bagnell 2011). :func:`fit_mean` fits the policy's
+mean to the pairs by least squares.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol, cast
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from predyn.rl.mpc import MPCConfig, SamplingMPC
+from predyn.rl.scenarios import ScenarioEnv, ScenarioSlot
+
+
+class Expert(Protocol):
+    """What labels a state: the environment action to take there."""
+
+    slow: bool
+    """Whether an episode takes long enough to be worth a line of progress."""
+
+    def begin(self, slot: ScenarioSlot, seed: int) -> None:
+        """A new episode of ``slot`` starts (its first state is there)."""
+
+    def act(self, slot: ScenarioSlot) -> NDArray[np.float32] | None:
+        """The environment action at ``slot``'s present state (``None``: no label here)."""
+
+
+class ReferenceExpert:
+    """The reference's own action at the step (none where the scenario has no reference)."""
+
+    slow = False
+
+    def begin(self, slot: ScenarioSlot, seed: int) -> None:
+        """Nothing to prepare: the actions are the reference's."""
+
+    def act(self, slot: ScenarioSlot) -> NDArray[np.float32] | None:
+        """The reference's action at the step (its last past the end)."""
+        if slot.actions is None:
+            return None
+        return slot.actions[min(slot.unwrapped.step_count, len(slot.actions) - 1)]
+
+
+class MPCExpert:
+    """A :class:`SamplingMPC` per scenario, its perturbations drawn anew every episode."""
+
+    slow = True
+
+    def __init__(self, config: MPCConfig) -> None:
+        self.config = config
+        self._planners: dict[int, SamplingMPC] = {}
+
+    def begin(self, slot: ScenarioSlot, seed: int) -> None:
+        """Forget the last plan; draw this episode's perturbations from ``seed``."""
+        planner = self._planners.get(id(slot))
+        if planner is None:
+            planner = self._planners[id(slot)] = SamplingMPC(slot, self.config)
+        planner.reset(seed)
+
+    def act(self, slot: ScenarioSlot) -> NDArray[np.float32]:
+        """The MPC's action, planned on the simulator from the present state."""
+        return self._planners[id(slot)].act()
+
+
+@dataclass
+class Pairs:
+    """Observations and the expert's labels (the policy's units), and the episodes played."""
+
+    observations: list[NDArray[np.float64]] = field(default_factory=list)
+    labels: list[NDArray[np.float32]] = field(default_factory=list)
+    episodes: list[dict[str, object]] = field(default_factory=list)
+    """Per episode: ``scenario``, ``steps``, ``completed`` (reached the task's clock)."""
+
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    def extend(self, other: Pairs) -> None:
+        """Append ``other``'s pairs and episodes."""
+        self.observations += other.observations
+        self.labels += other.labels
+        self.episodes += other.episodes
+
+    def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
+        """Observations ``(n, obs)`` and labels ``(n, act)``."""
+        return np.asarray(self.observations), np.asarray(self.labels, dtype=np.float32)
+
+    def save(self, path: str, stamp: str) -> None:
+        """Write the pairs and episodes to ``path`` (``.npz``), marked with ``stamp``."""
+        observations, labels = self.arrays()
+        np.savez_compressed(
+            path,
+            observations=observations,
+            labels=labels,
+            scenario=np.array([str(e["scenario"]) for e in self.episodes]),
+            steps=np.array([int(cast(int, e["steps"])) for e in self.episodes]),
+            completed=np.array([bool(e["completed"]) for e in self.episodes]),
+            stamp=np.array(stamp),
+        )
+
+    @classmethod
+    def load(cls, path: str, stamp: str) -> Pairs | None:
+        """The pairs of ``path`` if it was saved with ``stamp`` (else ``None``)."""
+        with np.load(path) as data:
+            if str(data["stamp"]) != stamp:
+                return None
+            episodes: list[dict[str, object]] = [
+                {"scenario": str(s), "steps": int(n), "completed": bool(c)}
+                for s, n, c in zip(data["scenario"], data["steps"], data["completed"], strict=True)
+            ]
+            return cls(list(data["observations"]), list(data["labels"]), episodes)
+
+
+def collect_pairs(
+    env: ScenarioEnv,
+    expert: Expert,
+    episodes: int,
+    noise: float,
+    rng: np.random.Generator,
+    policy: ActorCriticPolicy | None = None,
+    expert_share: float = 1.0,
+    progress: Callable[[str], object] = print,
+    stage: str = "expert",
+    first_seed: int = 0,
+) -> Pairs:
+    """``episodes`` episodes labelled by ``expert`` at every step (see the module docstring).
+
+    At each step the expert's action is played (plus noise of standard deviation ``noise``,
+    the environment's action units) with probability ``expert_share``, else ``policy``'s
+    mean action; without a policy the expert always plays. Episode ``i`` gives the expert
+    the seed ``first_seed + i``. An episode ends where the environment ends it, or where the
+    expert has no label.
+    """
+    pairs = Pairs()
+    for episode in range(episodes):
+        start = time.perf_counter()
+        obs, _ = env.reset()
+        slot = env.current
+        expert.begin(slot, first_seed + episode)
+        steps, completed = 0, False
+        while True:
+            label = expert.act(slot)
+            if label is None:
+                break
+            pairs.observations.append(np.asarray(obs, dtype=np.float64))
+            pairs.labels.append(slot.policy_action(label))
+            if policy is None or rng.random() < expert_share:
+                played = np.clip(label + rng.normal(0.0, noise, label.shape), -1.0, 1.0)
+                action = slot.policy_action(played.astype(np.float32))
+            else:
+                action = policy.predict(obs, deterministic=True)[0]
+            obs, _, terminated, truncated, _ = env.step(action)
+            steps += 1
+            if terminated or truncated:
+                completed = bool(truncated and not terminated)
+                break
+        scenario = env.scenarios[env.index].label or str(env.index)
+        pairs.episodes.append({"scenario": scenario, "steps": steps, "completed": completed})
+        if expert.slow:
+            progress(
+                f"  {stage} episode {episode + 1}/{episodes} ({scenario}): {steps} steps, "
+                f"{'completed' if completed else 'ended early'} "
+                f"({time.perf_counter() - start:.0f} s)"
+            )
+    return pairs
+
+
+def fit_mean(
+    policy: ActorCriticPolicy,
+    observations: NDArray[np.float64],
+    labels: NDArray[np.float32],
+    epochs: int,
+    learning_rate: float,
+    batch_size: int,
+    seed: int,
+) -> float:
+    """Fit the policy's mean action to ``labels`` by minibatch Adam; the last epoch's MSE."""
+    policy.set_training_mode(True)
+    x = torch.as_tensor(observations, dtype=torch.float32)
+    y = torch.as_tensor(labels, dtype=torch.float32)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+    generator = torch.Generator().manual_seed(seed)
+    loss_value = math.nan
+    for _ in range(epochs):
+        order = torch.randperm(len(x), generator=generator)
+        total = 0.0
+        for begin in range(0, len(x), batch_size):
+            index = order[begin : begin + batch_size]
+            distribution = cast(DiagGaussianDistribution, policy.get_distribution(x[index]))
+            loss = torch.mean((distribution.distribution.mean - y[index]) ** 2)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * len(index)
+        loss_value = total / len(x)
+    policy.set_training_mode(False)
+    return loss_value
+
+
+def episode_figures(pairs: Pairs) -> dict[str, float | int]:
+    """Episodes, completed ones and mean steps of ``pairs``' episodes."""
+    steps = [int(cast(int, e["steps"])) for e in pairs.episodes]
+    return {
+        "episodes": len(steps),
+        "completed": sum(bool(e["completed"]) for e in pairs.episodes),
+        "mean_steps": float(np.mean(steps)) if steps else math.nan,
+    }
+
+
+def expert_of(kind: str, mpc: MPCConfig) -> Expert:
+    """The expert named by ``bc.expert``."""
+    if kind == "mpc":
+        return MPCExpert(mpc)
+    return ReferenceExpert()

@@ -1,0 +1,164 @@
+"""Cloning an expert: the MPC labels the states that were really played, DAgger rounds let the
+policy drive, a run's rounds are kept and read again, and bad options are refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from predyn.rl.cloning import MPCExpert, Pairs, collect_pairs
+from predyn.rl.config import InvalidTrainConfig, load_train_config
+from predyn.rl.mpc import MPCConfig
+from predyn.rl.scenarios import ScenarioEnv, scenario_from_reference
+
+OPTIONS = {"control_frequency_hz": 25, "reset_noise_rad": 0.01, "hold_s": 0.2}
+SMALL = MPCConfig(samples=4, horizon=4, knot_steps=2, temperature=0.2)
+
+
+def _env(reference, residual_rad=0.0):
+    return ScenarioEnv(
+        "aim", [scenario_from_reference(reference, "0000")], False, "first", residual_rad,
+        **OPTIONS,
+    )
+
+
+def _replay(env, seed, actions):
+    """Observations along ``actions`` played from the reset after that of ``seed`` (as
+    :func:`collect_pairs` resets an environment seeded before)."""
+    env.reset(seed=seed)
+    obs, _ = env.reset()
+    seen = [obs]
+    for action in actions:
+        obs, *_ = env.step(action)
+        seen.append(obs)
+    return np.asarray(seen)
+
+
+@pytest.mark.parametrize("residual_rad", [0.0, 0.3])
+def test_without_noise_the_pairs_are_the_experts_own_path(training_reference, residual_rad):
+    """Played without noise, the labels are the actions that were played: replaying them from
+    the same reset gives the recorded observations."""
+    env = _env(training_reference, residual_rad)
+    env.reset(seed=5)
+    pairs = collect_pairs(
+        env, MPCExpert(SMALL), 1, 0.0, np.random.default_rng(0), progress=lambda _: None
+    )
+    observations, labels = pairs.arrays()
+    steps = pairs.episodes[0]["steps"]
+    assert len(pairs) == steps > 10 and pairs.episodes[0]["completed"]
+    seen = _replay(_env(training_reference, residual_rad), 5, labels)
+    # The recorded observations are those before each step (float32 rounding of a label
+    # given back as an action in the policy's units).
+    np.testing.assert_allclose(seen[:-1], observations, rtol=0, atol=1e-5)
+    # The MPC's corrections move off the reference's own actions (the zero correction).
+    own = np.zeros_like(labels) if residual_rad else env.current.actions[:steps]
+    assert np.abs(labels - own).max() > 1e-3
+
+
+def test_in_a_dagger_round_the_policy_drives_and_the_expert_labels(tmp_path, training_reference):
+    """With an expert share of 0 every played action is the policy's, and the labels are the
+    MPC's answers at the states the policy reached."""
+    from stable_baselines3 import PPO
+
+    env = _env(training_reference)
+    model = PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"net_arch": [16]})
+    env.reset(seed=7)
+    pairs = collect_pairs(
+        env, MPCExpert(SMALL), 1, 0.0, np.random.default_rng(0), policy=model.policy,
+        expert_share=0.0, progress=lambda _: None,
+    )
+    observations, labels = pairs.arrays()
+    played = [model.policy.predict(o, deterministic=True)[0] for o in observations]
+    seen = _replay(_env(training_reference), 7, played)
+    np.testing.assert_allclose(seen[: len(observations)], observations, rtol=0, atol=1e-9)
+    assert np.abs(np.asarray(played) - labels).max() > 0.1
+
+
+def test_pairs_are_read_back_only_with_their_stamp(tmp_path):
+    rng = np.random.default_rng(0)
+    pairs = Pairs(
+        list(rng.normal(size=(3, 5))),
+        list(rng.normal(size=(3, 2)).astype(np.float32)),
+        [{"scenario": "0001", "steps": 3, "completed": False}],
+    )
+    path = str(tmp_path / "round_0.npz")
+    pairs.save(path, "abc")
+    again = Pairs.load(path, "abc")
+    assert again is not None and again.episodes == pairs.episodes
+    np.testing.assert_array_equal(again.arrays()[0], pairs.arrays()[0])
+    np.testing.assert_array_equal(again.arrays()[1], pairs.arrays()[1])
+    assert Pairs.load(path, "other") is None
+
+
+def test_bad_cloning_options_are_refused():
+    references = {"references": ["somewhere.npz"]}
+    with pytest.raises(InvalidTrainConfig, match="bc.rounds: DAgger needs an expert"):
+        load_train_config("aim", {**references, "bc.rounds": 1})
+    with pytest.raises(InvalidTrainConfig, match="bc.rounds"):
+        load_train_config("aim", {**references, "bc.rounds": -1, "bc.expert": "mpc"})
+    with pytest.raises(InvalidTrainConfig, match="bc.expert_share"):
+        load_train_config("aim", {**references, "bc.expert_share": 1.5})
+    with pytest.raises(InvalidTrainConfig, match="bc.mpc.samples: 0 is not allowed"):
+        load_train_config("aim", {**references, "bc.mpc.samples": 0})
+    with pytest.raises(InvalidTrainConfig, match="bc.mpc.temperature"):
+        load_train_config("aim", {**references, "bc.mpc.temperature": -1.0})
+    with pytest.raises(InvalidTrainConfig, match="bc.expert: 'teacher' is not allowed"):
+        load_train_config("aim", {**references, "bc.expert": "teacher"})
+    with pytest.raises(InvalidTrainConfig, match="bc.expert: the MPC corrects"):
+        load_train_config("aim", {"bc.expert": "mpc"})
+    config = load_train_config("aim", {**references, "bc.mpc.temperature": None})
+    assert config.bc.mpc.temperature is None and config.bc.mpc.samples == 32
+
+
+@pytest.mark.slow
+def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training_reference):
+    from predyn.rl.train import train
+
+    def config(rounds):
+        return tiny_config(
+            training_reference,
+            residual_rad=0.3,
+            total_timesteps=1,
+            hold_s=0.2,
+            bc={
+                "episodes": 2, "epochs": 60, "expert": "mpc", "rounds": rounds,
+                "mpc": {"samples": 4, "horizon": 4, "knot_steps": 2},
+            },
+            ppo={"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": 1e-9},
+        )
+
+    lines: list[str] = []
+    result = train(config(1), tmp_path / "run", progress=lines.append)
+    figures = result.behaviour_cloning
+    assert figures is not None and figures["expert"] == "mpc"
+    first, second = figures["rounds"]
+    assert first["episodes"] == second["episodes"] == 2
+    assert second["pairs"] > first["pairs"] > 20
+    assert figures["pairs"] == second["pairs"]
+    assert second["final_mse"] < 0.05
+    assert any("round 1 episode 2/2" in line for line in lines)
+    saved = sorted(p.name for p in (tmp_path / "run" / "cloning").iterdir())
+    assert saved == ["round_0.npz", "round_1.npz"]
+    # The fit reproduces the labels of the saved pairs.
+    from predyn.rl.train import load_policy
+
+    model, _ = load_policy(result.policy)
+    assert Pairs.load(str(tmp_path / "run" / "cloning" / "round_1.npz"), "") is None
+    with np.load(tmp_path / "run" / "cloning" / "round_1.npz") as data:
+        observations, labels = data["observations"], data["labels"]
+    predicted = np.asarray([model.predict(o, deterministic=True)[0] for o in observations])
+    assert float(np.mean((predicted - labels) ** 2)) < 0.05
+    # A new run of the same options with one round more, in the same folder, reads the two
+    # rounds instead of playing them again, fits the same policy to them and plays the third.
+    (tmp_path / "run" / "checkpoints").rename(tmp_path / "old_checkpoints")
+    lines.clear()
+    again = train(config(2), tmp_path / "run", progress=lines.append)
+    assert sum("read from" in line for line in lines) == 2
+    assert not any("expert episode" in line or "round 1 episode" in line for line in lines)
+    assert any("round 2 episode 2/2" in line for line in lines)
+    assert again.behaviour_cloning is not None
+    rounds = again.behaviour_cloning["rounds"]
+    assert [r["pairs"] for r in rounds[:2]] == [first["pairs"], second["pairs"]]
+    assert rounds[1]["final_mse"] == pytest.approx(second["final_mse"], rel=1e-6)
+    assert rounds[2]["pairs"] > second["pairs"]
