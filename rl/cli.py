@@ -349,7 +349,11 @@ def add_subcommands(subparsers: Any) -> None:
         metavar="PATH",
         help="reference .npz files, solve output folders or dataset folders",
     )
-    p.add_argument("--timesteps", type=positive_int, help="total environment steps")
+    p.add_argument(
+        "--timesteps",
+        type=nonnegative_int,
+        help="total environment steps of PPO (0: none, the policy is the cloned one)",
+    )
     p.add_argument("--seed", type=int, help="seed")
     p.add_argument("--envs", type=positive_int, help="environments stepped together")
     p.add_argument(

@@ -192,7 +192,8 @@ class TrainConfig:
     """Show the policy the target's direction in the rifle's sight frame (the environments'
     ``sight_observation``): aim feedback it need not derive from the joint angles."""
     total_timesteps: int = 200_000
-    """Environment steps of the whole run (a resumed run continues to this count)."""
+    """Environment steps of the whole run (a resumed run continues to this count); 0: no PPO,
+    the policy is the behaviour-cloned one."""
     n_envs: int = 1
     """Environments stepped in one process (DummyVecEnv)."""
     seed: int = 0
@@ -335,7 +336,6 @@ def _check(config: TrainConfig) -> TrainConfig:
                 f"reward_scales: unknown terms {unknown}; terms: {', '.join(REWARD_TERMS)}"
             )
     positive = {
-        "total_timesteps": config.total_timesteps,
         "n_envs": config.n_envs,
         "checkpoint_every": config.checkpoint_every,
         "torch_threads": config.torch_threads,
@@ -348,9 +348,14 @@ def _check(config: TrainConfig) -> TrainConfig:
     for name, value in positive.items():
         if value < 1:
             raise InvalidTrainConfig(f"{name}: {value} is not allowed; use a whole number >= 1")
-    if config.bc.episodes < 0 or config.normalizer_steps < 0 or config.ppo.critic_warmup_steps < 0:
+    whole = (
+        config.total_timesteps, config.bc.episodes, config.normalizer_steps,
+        config.ppo.critic_warmup_steps,
+    )
+    if min(whole) < 0:
         raise InvalidTrainConfig(
-            "bc.episodes, normalizer_steps, ppo.critic_warmup_steps: use a whole number >= 0"
+            "total_timesteps, bc.episodes, normalizer_steps, ppo.critic_warmup_steps: use a "
+            "whole number >= 0"
         )
     bc = config.bc
     if bc.rounds < 0:

@@ -14,9 +14,12 @@
 
 The policy network is an MLP per head (policy and value) behind a fixed observation
 normaliser (:class:`ObservationNormalizer`, mean and spread of a reference rollout). With
-``bc.episodes > 0`` the policy mean is first fitted to the reference actions
-(:func:`predyn.rl.scenarios.reference_actions`) at the states of reference rollouts with
-noise on the played actions (behaviour cloning); PPO then starts from it.
+``bc.episodes > 0`` the policy mean is first fitted to an expert's actions
+(:mod:`predyn.rl.cloning`): the reference's own (:func:`predyn.rl.scenarios.reference_actions`)
+at the states of reference rollouts with noise on the played actions, or the sampling MPC's
+at the states it visits and then, over ``bc.rounds`` DAgger rounds, at the states the policy
+visits (behaviour cloning); PPO then starts from it. Each round's pairs are written to
+``cloning/round_<r>.npz``.
 """
 
 from __future__ import annotations
@@ -621,6 +624,8 @@ def train(
             tb_log_name="ppo",
         )
         model.save(out / "checkpoints" / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip")
+    elif config.total_timesteps == 0:
+        progress("no PPO steps (total_timesteps 0): the policy is the behaviour-cloned one")
     else:
         progress(f"already trained to {model.num_timesteps} steps")
     seconds = time.perf_counter() - start

@@ -105,6 +105,8 @@ def test_bad_cloning_options_are_refused():
         load_train_config("aim", {**references, "bc.mpc.temperature": -1.0})
     with pytest.raises(InvalidTrainConfig, match="bc.expert: 'teacher' is not allowed"):
         load_train_config("aim", {**references, "bc.expert": "teacher"})
+    with pytest.raises(InvalidTrainConfig, match="total_timesteps"):
+        load_train_config("aim", {**references, "total_timesteps": -1})
     with pytest.raises(InvalidTrainConfig, match="bc.expert: the MPC corrects"):
         load_train_config("aim", {"bc.expert": "mpc"})
     config = load_train_config("aim", {**references, "bc.mpc.temperature": None})
@@ -119,7 +121,7 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
         return tiny_config(
             training_reference,
             residual_rad=0.3,
-            total_timesteps=1,
+            total_timesteps=0,
             hold_s=0.2,
             bc={
                 "episodes": 2, "epochs": 60, "expert": "mpc", "rounds": rounds,
@@ -132,6 +134,8 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     result = train(config(1), tmp_path / "run", progress=lines.append)
     figures = result.behaviour_cloning
     assert figures is not None and figures["expert"] == "mpc"
+    # No PPO step: the policy written is the cloned one.
+    assert result.timesteps == 0 and any("no PPO steps" in line for line in lines)
     first, second = figures["rounds"]
     assert first["episodes"] == second["episodes"] == 2
     assert second["pairs"] > first["pairs"] > 20
@@ -151,7 +155,6 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     assert float(np.mean((predicted - labels) ** 2)) < 0.05
     # A new run of the same options with one round more, in the same folder, reads the two
     # rounds instead of playing them again, fits the same policy to them and plays the third.
-    (tmp_path / "run" / "checkpoints").rename(tmp_path / "old_checkpoints")
     lines.clear()
     again = train(config(2), tmp_path / "run", progress=lines.append)
     assert sum("read from" in line for line in lines) == 2
