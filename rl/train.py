@@ -70,6 +70,8 @@ POLICY_FILE = "policy.zip"
 POLICY_META = "policy.json"
 CONFIG_FILE = "config.yaml"
 CLONING_FOLDER = "cloning"
+CLONED_NETWORK = ("net_arch", "activation", "initial_action")
+"""The PPO options that shape the cloned policy (the others act in PPO's updates only)."""
 RESUMABLE_CHANGES = ("total_timesteps", "checkpoint_every")
 """Options a resumed run may change."""
 
@@ -232,11 +234,14 @@ def observation_statistics(
 def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     """What a cloning round's pairs depend on: the run's options and the round's index.
 
-    Neither the run's length nor the number of rounds after this one: a rerun with more
-    rounds reads the rounds it has and plays the new ones.
+    Not the run's length, the number of rounds after this one, nor the PPO options that
+    cloning does not use (all but the network's layers, activation and initial action): a
+    rerun with more rounds, or with other PPO settings after the cloning, reads the rounds it
+    has and plays the new ones.
     """
     options = {k: v for k, v in to_dict(config).items() if k not in RESUMABLE_CHANGES}
     options["bc"] = {k: v for k, v in options["bc"].items() if k != "rounds"}
+    options["ppo"] = {k: options["ppo"][k] for k in CLONED_NETWORK}
     text = json.dumps({"round": round_index, "options": options}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 

@@ -117,7 +117,7 @@ def test_bad_cloning_options_are_refused():
 def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training_reference):
     from predyn.rl.train import train
 
-    def config(rounds):
+    def config(rounds, learning_rate=1e-9):
         return tiny_config(
             training_reference,
             residual_rad=0.3,
@@ -127,7 +127,7 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
                 "episodes": 2, "epochs": 60, "expert": "mpc", "rounds": rounds,
                 "mpc": {"samples": 4, "horizon": 4, "knot_steps": 2},
             },
-            ppo={"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": 1e-9},
+            ppo={"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": learning_rate},
         )
 
     lines: list[str] = []
@@ -153,10 +153,11 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
         observations, labels = data["observations"], data["labels"]
     predicted = np.asarray([model.predict(o, deterministic=True)[0] for o in observations])
     assert float(np.mean((predicted - labels) ** 2)) < 0.05
-    # A new run of the same options with one round more, in the same folder, reads the two
-    # rounds instead of playing them again, fits the same policy to them and plays the third.
+    # A new run of the same options with one round more and another PPO step size, in the
+    # same folder, reads the two rounds instead of playing them again, fits the same policy
+    # to them and plays the third.
     lines.clear()
-    again = train(config(2), tmp_path / "run", progress=lines.append)
+    again = train(config(2, 3e-4), tmp_path / "run", progress=lines.append)
     assert sum("read from" in line for line in lines) == 2
     assert not any("expert episode" in line or "round 1 episode" in line for line in lines)
     assert any("round 2 episode 2/2" in line for line in lines)
