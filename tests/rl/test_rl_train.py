@@ -43,6 +43,11 @@ def test_named_configs_load_and_override_defaults():
         "random_with_hold"
     )
     assert reference_init(load_train_config("kneel", {"reference_state_init": False})) == "first"
+    cloned = load_train_config("kneel_mpc", {"references": ["somewhere"]})
+    assert (cloned.bc.expert, cloned.bc.rounds, cloned.total_timesteps) == ("mpc", 3, 0)
+    assert cloned.bc.mpc.temperature == 0.2 and cloned.residual_rad == 0.3
+    with pytest.raises(InvalidTrainConfig, match="give references|need references"):
+        load_train_config("kneel_mpc")
     prone = load_train_config("prone")
     assert prone.references == () and len(prone.avatars) == 4
     assert nest({"ppo.n_steps": 8, "bc": {"episodes": 2}}) == {
