@@ -84,14 +84,23 @@ class MPCExpert:
         return self._planners[id(slot)].act()
 
 
+@dataclass(frozen=True)
+class Episode:
+    """How an episode of a round went."""
+
+    scenario: str
+    steps: int
+    completed: bool
+    """Whether it reached the task's clock (no fall, no lost tracking)."""
+
+
 @dataclass
 class Pairs:
     """Observations and the expert's labels (the policy's units), and the episodes played."""
 
     observations: list[NDArray[np.float64]] = field(default_factory=list)
     labels: list[NDArray[np.float32]] = field(default_factory=list)
-    episodes: list[dict[str, object]] = field(default_factory=list)
-    """Per episode: ``scenario``, ``steps``, ``completed`` (reached the task's clock)."""
+    episodes: list[Episode] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -113,9 +122,9 @@ class Pairs:
             path,
             observations=observations,
             labels=labels,
-            scenario=np.array([str(e["scenario"]) for e in self.episodes]),
-            steps=np.array([int(cast(int, e["steps"])) for e in self.episodes]),
-            completed=np.array([bool(e["completed"]) for e in self.episodes]),
+            scenario=np.array([e.scenario for e in self.episodes]),
+            steps=np.array([e.steps for e in self.episodes]),
+            completed=np.array([e.completed for e in self.episodes]),
             stamp=np.array(stamp),
         )
 
@@ -125,8 +134,8 @@ class Pairs:
         with np.load(path) as data:
             if str(data["stamp"]) != stamp:
                 return None
-            episodes: list[dict[str, object]] = [
-                {"scenario": str(s), "steps": int(n), "completed": bool(c)}
+            episodes = [
+                Episode(str(s), int(n), bool(c))
                 for s, n, c in zip(data["scenario"], data["steps"], data["completed"], strict=True)
             ]
             return cls(list(data["observations"]), list(data["labels"]), episodes)
@@ -176,7 +185,7 @@ def collect_pairs(
                 completed = bool(truncated and not terminated)
                 break
         scenario = env.scenarios[env.index].label or str(env.index)
-        pairs.episodes.append({"scenario": scenario, "steps": steps, "completed": completed})
+        pairs.episodes.append(Episode(scenario, steps, completed))
         if expert.slow:
             progress(
                 f"  {stage} episode {episode + 1}/{episodes} ({scenario}): {steps} steps, "
@@ -220,10 +229,10 @@ def fit_mean(
 
 def episode_figures(pairs: Pairs) -> dict[str, float | int]:
     """Episodes, completed ones and mean steps of ``pairs``' episodes."""
-    steps = [int(cast(int, e["steps"])) for e in pairs.episodes]
+    steps = [e.steps for e in pairs.episodes]
     return {
         "episodes": len(steps),
-        "completed": sum(bool(e["completed"]) for e in pairs.episodes),
+        "completed": sum(e.completed for e in pairs.episodes),
         "mean_steps": float(np.mean(steps)) if steps else math.nan,
     }
 

@@ -198,9 +198,10 @@ def rollout_pairs(
     (corrections, with ``residual_rad``).
     """
     observations, labels = [], []
+    reference = ReferenceExpert()
     obs, _ = env.reset()
     for _ in range(steps):
-        label = ReferenceExpert().act(env.current)
+        label = reference.act(env.current)
         if label is None:
             label = _hold_action(env)
         observations.append(obs)

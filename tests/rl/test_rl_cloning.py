@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
-from predyn.rl.cloning import MPCExpert, Pairs, collect_pairs
+from predyn.rl.cloning import Episode, MPCExpert, Pairs, collect_pairs
 from predyn.rl.config import InvalidTrainConfig, load_train_config
 from predyn.rl.mpc import MPCConfig
 from predyn.rl.scenarios import ScenarioEnv, scenario_from_reference
@@ -45,8 +45,8 @@ def test_without_noise_the_pairs_are_the_experts_own_path(training_reference, re
         env, MPCExpert(SMALL), 1, 0.0, np.random.default_rng(0), progress=lambda _: None
     )
     observations, labels = pairs.arrays()
-    steps = pairs.episodes[0]["steps"]
-    assert len(pairs) == steps > 10 and pairs.episodes[0]["completed"]
+    steps = pairs.episodes[0].steps
+    assert len(pairs) == steps > 10 and pairs.episodes[0].completed
     seen = _replay(_env(training_reference, residual_rad), 5, labels)
     # The recorded observations are those before each step (float32 rounding of a label
     # given back as an action in the policy's units).
@@ -80,7 +80,7 @@ def test_pairs_are_read_back_only_with_their_stamp(tmp_path):
     pairs = Pairs(
         list(rng.normal(size=(3, 5))),
         list(rng.normal(size=(3, 2)).astype(np.float32)),
-        [{"scenario": "0001", "steps": 3, "completed": False}],
+        [Episode("0001", 3, False)],
     )
     path = str(tmp_path / "round_0.npz")
     pairs.save(path, "abc")
