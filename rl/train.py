@@ -253,6 +253,7 @@ def behaviour_cloning(
     scenarios: Sequence[Scenario],
     progress: Callable[[str], object] = print,
     folder: Path | None = None,
+    reuse: bool = True,
 ) -> dict[str, Any]:
     """Fit the policy mean to an expert's actions, then DAgger rounds (``bc``); figures.
 
@@ -260,8 +261,9 @@ def behaviour_cloning(
     played actions; each of ``bc.rounds`` more plays as many with the policy acting at a share
     ``1 - bc.expert_share`` of the steps, the expert labelling every state
     (:mod:`predyn.rl.cloning`). After each round the policy mean is fitted to all pairs so far.
-    With ``folder``, each round's pairs are written there (``round_<r>.npz``) and a rerun of
-    the same options (``bc.rounds`` may grow) reads them instead of playing the round again.
+    With ``folder``, each round's pairs are written there (``round_<r>.npz``) and, with
+    ``reuse``, a rerun of the same options (``bc.rounds`` may grow) reads them instead of
+    playing the round again.
 
     Raises:
         InvalidTrainConfig: no pair collected (no reference to imitate).
@@ -286,7 +288,9 @@ def behaviour_cloning(
         round_start = time.perf_counter()
         stamp = _cloning_stamp(config, r)
         path = None if folder is None else folder / f"round_{r}.npz"
-        collected = Pairs.load(str(path), stamp) if path is not None and path.exists() else None
+        collected = None
+        if reuse and path is not None and path.exists():
+            collected = Pairs.load(str(path), stamp)
         if collected is not None:
             progress(f"  round {r}: {len(collected)} pairs read from {path}")
         else:
@@ -602,7 +606,7 @@ def train(
                     action_net.bias.copy_(torch.as_tensor(initial_action))
             if config.bc.episodes > 0:
                 bc_figures = behaviour_cloning(
-                    model, config, scenarios, progress, out / CLONING_FOLDER if resume else None
+                    model, config, scenarios, progress, out / CLONING_FOLDER, reuse=resume
                 )
     remaining = config.total_timesteps - model.num_timesteps
     log = EpisodeLog(out / "episodes.csv", progress, every=max(config.total_timesteps // 10, 1))

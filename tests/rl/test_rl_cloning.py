@@ -166,3 +166,9 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     assert [r["pairs"] for r in rounds[:2]] == [first["pairs"], second["pairs"]]
     assert rounds[1]["final_mse"] == pytest.approx(second["final_mse"], rel=1e-6)
     assert rounds[2]["pairs"] > second["pairs"]
+    # Starting over (--fresh) plays every round again, and keeps what it plays.
+    lines.clear()
+    train(config(1), tmp_path / "run", progress=lines.append, resume=False)
+    assert not any("read from" in line for line in lines)
+    assert any("round 1 episode 2/2" in line for line in lines)
+    assert (tmp_path / "run" / "cloning" / "round_1.npz").exists()
