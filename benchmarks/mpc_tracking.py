@@ -2,14 +2,15 @@
 
 Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/mpc_tracking.py TASK REF_OR_DATASET
 [--noisy-starts 1] [--samples 32] [--horizon 20] [--sigma 0.05] [--joint-weight 0.5]
-[--threads 1] [--temperature T] [--out FILE.json]``. For each reference, episodes at the
-task's training frequency with the episodes of training (the task, then a 1.5 s hold): from
+[--threads 1] [--temperature T] [--aim-weight W] [--hold 1.5] [--out FILE.json]``. For each
+reference, episodes at the task's training frequency with the episodes of training (the task,
+then a ``--hold`` of 1.5 s): from
 its first frame and ``--noisy-starts`` more with the environments' start noise (seeds 1..N),
 each played twice: with the reference's own actions
 (:func:`predyn.rl.scenarios.reference_actions`) and with :class:`predyn.rl.mpc.SamplingMPC`
 correcting them. Each line gives the steps of the episode, how it ended (as ``predyn eval``
-says it), the mean joint tracking error and, for the MPC, the seconds of planning per control
-step.
+says it), the mean joint tracking error, the aim error at the task's duration (aiming tasks,
+as ``predyn eval`` measures it) and, for the MPC, the seconds of planning per control step.
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ from predyn.rl.mpc import MPCConfig, SamplingMPC
 from predyn.rl.scenarios import make_scenario_env, scenario_from_reference
 
 
-def episode(task: str, reference: str, seed: int, mpc: MPCConfig | None) -> dict[str, Any]:
+def episode(
+    task: str, reference: str, seed: int, mpc: MPCConfig | None, hold_s: float = 1.5
+) -> dict[str, Any]:
     """One episode from the first frame (``seed`` 0) or a noisy start, open loop or MPC."""
     frequency = load_train_config(task).control_frequency_hz
     slot = make_scenario_env(
@@ -42,7 +45,7 @@ def episode(task: str, reference: str, seed: int, mpc: MPCConfig | None) -> dict
         "first",
         control_frequency_hz=frequency,
         reset_noise_rad=EnvConfig.reset_noise_rad if seed else 0.0,
-        hold_s=1.5,
+        hold_s=hold_s,
     )
     assert slot.actions is not None
     env = slot.unwrapped
@@ -50,6 +53,8 @@ def episode(task: str, reference: str, seed: int, mpc: MPCConfig | None) -> dict
     slot.env.reset(seed=seed)
     errors: list[float] = []
     planning = 0.0
+    aim_step = round(env.task.duration_s / env.config.control_dt)
+    aim_deg = math.nan
     terminated = truncated = False
     info: dict[str, Any] = {}
     while not (terminated or truncated):
@@ -61,12 +66,15 @@ def episode(task: str, reference: str, seed: int, mpc: MPCConfig | None) -> dict
             planning += time.perf_counter() - start
         _, _, terminated, truncated, info = slot.env.step(action)
         errors.append(float(info["joint_error_deg"]))
+        if env.step_count == aim_step and env.task.aim:
+            aim_deg = math.degrees(env.aim_error_rad)
     steps = len(errors)
     slot.env.close()
     return {
         "steps": steps,
         "end": end_reason(env, info) if terminated else "completed",
         "joint_error_deg": float(np.mean(errors)),
+        "aim_error_deg": aim_deg,
         "planning_s_per_step": planning / steps if controller is not None else math.nan,
     }
 
@@ -82,6 +90,8 @@ def main() -> None:
     parser.add_argument("--joint-weight", type=float, default=MPCConfig.joint_weight)
     parser.add_argument("--threads", type=int, default=MPCConfig.threads)
     parser.add_argument("--temperature", type=float, help="play the samples' weighted mean")
+    parser.add_argument("--aim-weight", type=float, default=MPCConfig.aim_weight)
+    parser.add_argument("--hold", type=float, default=1.5, help="hold after the task, s")
     parser.add_argument("--out", type=Path, help="also write the episodes as JSON here")
     args = parser.parse_args()
     mpc = MPCConfig(
@@ -91,6 +101,7 @@ def main() -> None:
         joint_weight=args.joint_weight,
         threads=args.threads,
         temperature=args.temperature,
+        aim_weight=args.aim_weight,
     )
     references = [str(s.reference) for s in reference_samples([args.reference])]
     rows = []
@@ -100,14 +111,15 @@ def main() -> None:
             start = "first frame" if seed == 0 else f"noisy start {seed}"
             for label, config in (("own actions", None), ("MPC", mpc)):
                 row = {"reference": name, "seed": seed, "controller": label}
-                row |= episode(args.task, reference, seed, config)
+                row |= episode(args.task, reference, seed, config, args.hold)
                 rows.append(row)
                 timing = (
                     f", {row['planning_s_per_step']:.2f} s planning a step" if config else ""
                 )
                 print(
                     f"{name} {start}, {label}: {row['steps']} steps, {row['end']}, joint error "
-                    f"{row['joint_error_deg']:.2f} deg{timing}",
+                    f"{row['joint_error_deg']:.2f} deg, aim error at T "
+                    f"{row['aim_error_deg']:.2f} deg{timing}",
                     flush=True,
                 )
     if args.out is not None:

@@ -8,9 +8,10 @@ corrections to those actions' servo targets over ``horizon`` control steps (piec
 between knots every ``knot_steps`` steps; the first sequence is the nominal, the last step's
 best shifted by one step), rolls each out from the environment's exact physics state with
 :func:`mujoco.rollout.rollout` (the simulator is its own model), scores each by how far the
-root, the end-effector sites and the joint angles get from the reference, and plays the first
-step of the best (or, with a ``temperature``, of the samples' mean weighted by their costs,
-as MPPI does).
+root, the end-effector sites and the joint angles get from the reference (and, with an
+``aim_weight``, how far the sight line is off the target from the task's end on), and plays
+the first step of the best (or, with a ``temperature``, of the samples' mean weighted by
+their costs, as MPPI does).
 
 It is an expert, not a policy: it needs the reference and, on the kneel with 32-64 samples,
 0.3-1 s of simulation per control step. What it shows is whether the simulator can follow a
@@ -27,6 +28,7 @@ import numpy as np
 from mujoco import rollout
 from numpy.typing import NDArray
 
+from predyn.envs import rewards
 from predyn.envs.base_env import PredynEnv
 from predyn.rl.scenarios import ScenarioSlot
 
@@ -58,6 +60,10 @@ class MPCConfig:
     square of the excess (the environment ends an episode at 0.5 m)."""
     margin_weight: float = 50.0
     """Weight of the excess over ``margin_m``, per m^2 and control step."""
+    aim_weight: float = 0.0
+    """Weight of the aim error (:attr:`PredynEnv.aim_error_rad`, at the episode's target), per
+    rad^2 and control step, at the steps from the task's duration on (the aim and the hold) on
+    aiming tasks. 0: the cost tracks the reference only, as the solver's aim is in it."""
     temperature: float | None = None
     """``None``: play the best sample (predictive sampling). A value: play the samples' mean
     weighted by ``exp(-(cost - least) / (temperature * (median - least)))`` (MPPI, the
@@ -78,6 +84,8 @@ class MPCConfig:
         for name, value in whole.items():
             if value < 1:
                 raise ValueError(f"{name}: {value} is not allowed; use a whole number >= 1")
+        if self.aim_weight < 0.0:
+            raise ValueError(f"aim_weight: {self.aim_weight} is not allowed; use a value >= 0")
         if self.sigma_rad < 0.0 or self.max_correction_rad < 0.0:
             raise ValueError("sigma_rad, max_correction_rad: use values >= 0 rad")
         if self.temperature is not None and not self.temperature > 0.0:
@@ -148,6 +156,9 @@ class SamplingMPC:
         m, kin = env.model, self._kinematics
         ref_qpos, ref_ee = self._ref_qpos, self._ref_ee
         last = len(ref_qpos) - 1
+        aim_from = round(env.task.duration_s / env.config.control_dt)
+        aim = c.aim_weight if env.task.aim else 0.0
+        sights = (env.eye_site, env.rear_site, env.front_site)
         total = np.zeros(states.shape[0])
         for b in range(states.shape[0]):
             for k in range(states.shape[1]):
@@ -164,6 +175,10 @@ class SamplingMPC:
                     + c.joint_weight * float(q @ q)
                     + c.margin_weight * max(0.0, worst - c.margin_m) ** 2
                 )
+                if aim and step + k + 1 >= aim_from:
+                    x = kin.site_xpos
+                    error = rewards.aim_error(*(x[i] for i in sights), env.target)
+                    total[b] += aim * error**2
         return total
 
     def act(self) -> NDArray[np.float32]:

@@ -62,6 +62,39 @@ def test_cost_is_the_environments_tracking_error(training_reference):
     assert cost[0] == pytest.approx(config.root_weight * root**2, rel=1e-6)
 
 
+def test_aim_cost_is_the_environments_aim_error_from_the_tasks_end(training_reference):
+    """With the aim weight alone, a one-step cost is nothing before the task's duration and,
+    from it on, the weight times the squared aim error the environment reports after the step."""
+    slot = _slot(training_reference, noise=0.01)
+    slot.env.reset(seed=1)
+    u = slot.unwrapped
+    config = MPCConfig(
+        samples=1,
+        horizon=1,
+        root_weight=0.0,
+        end_effector_weight=0.0,
+        joint_weight=0.0,
+        margin_weight=0.0,
+        aim_weight=7.0,
+    )
+    mpc = SamplingMPC(slot, config)
+    corrections = np.full((1, 1, u.model.nu), 0.02)
+    aim_from = round(u.task.duration_s / u.config.control_dt)
+    costs = []
+    while u.step_count < aim_from + 1:
+        controls = mpc.controls(u.step_count, corrections)
+        cost = mpc.costs(u.step_count, mpc.predict(controls))[0]
+        slot.env.step(u.action_from_ctrl(controls[0, 0]))
+        costs.append((u.step_count, cost, u.aim_error_rad))
+    before = [cost for step, cost, _ in costs if step < aim_from]
+    assert before and all(cost == 0.0 for cost in before)
+    after = [(cost, error) for step, cost, error in costs if step >= aim_from]
+    assert len(after) == 2
+    for cost, error in after:
+        assert error > 1e-4
+        assert cost == pytest.approx(config.aim_weight * error**2, rel=1e-6)
+
+
 def test_without_perturbations_it_replays_the_reference_actions(training_reference):
     slot = _slot(training_reference)
     slot.env.reset(seed=0)
@@ -126,7 +159,8 @@ def test_with_a_temperature_the_weighted_mean_of_the_samples_is_played(training_
 
 def test_bad_options_are_refused(training_reference):
     options = ("samples", "horizon", "knot_steps", "threads")
-    for bad in [{name: 0} for name in options] + [{"sigma_rad": -0.1}, {"temperature": 0.0}]:
+    others = [{"sigma_rad": -0.1}, {"temperature": 0.0}, {"aim_weight": -1.0}]
+    for bad in [{name: 0} for name in options] + others:
         with pytest.raises(ValueError, match=next(iter(bad))):
             MPCConfig(**bad)
     no_reference = make_scenario_env("aim", Scenario(target=(10.0, 0.0, 1.45)), False, **OPTIONS)
