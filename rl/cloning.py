@@ -14,7 +14,9 @@ expert's label in the policy's units (corrections with ``residual_rad``). The ex
 with Gaussian noise on the played (not the labelled) action; given a policy, the policy's own
 mean action is played instead at a share of the steps, so the expert labels the states the
 policy visits (DAgger, Ross, Gordon and Bagnell 2011). :func:`fit_mean` fits the policy's
-mean to the pairs by least squares.
+mean to the pairs by least squares. :class:`PolicyCheck` plays the fitted policy alone, as
+``predyn eval`` does, so the rounds can be compared (DAgger's guarantee is for the best of its
+policies, not the last).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol, cast
+from typing import Any, Protocol, cast
 
 import numpy as np
 import torch
@@ -225,6 +227,49 @@ def fit_mean(
         loss_value = total / len(x)
     policy.set_training_mode(False)
     return loss_value
+
+
+@dataclass
+class PolicyCheck:
+    """Deterministic episodes of a policy on the starts ``predyn eval`` plays.
+
+    Each scenario's first frame, and ``noisy_starts`` starts with joint noise (seeds 1..N).
+    ``slots`` holds, per scenario, its label, its environment without start noise and, for the
+    noisy starts, one with it (first-frame starts, the policy's wrappers).
+    """
+
+    slots: list[tuple[str, ScenarioSlot, ScenarioSlot]]
+    noisy_starts: int
+
+    def run(self, policy: ActorCriticPolicy) -> dict[str, Any]:
+        """Episodes played and completed, their steps and the mean joint error, deg."""
+        completed, steps, errors = 0, [], []
+        for _, first, noisy in self.slots:
+            for seed in range(self.noisy_starts + 1):
+                env = (first if seed == 0 else noisy).env
+                obs, _ = env.reset(seed=seed)
+                episode: list[float] = []
+                while True:
+                    action = policy.predict(obs, deterministic=True)[0]
+                    obs, _, terminated, truncated, info = env.step(action)
+                    episode.append(float(info["joint_error_deg"]))
+                    if terminated or truncated:
+                        break
+                completed += bool(truncated and not terminated)
+                steps.append(len(episode))
+                errors.append(float(np.mean(episode)))
+        return {
+            "episodes": len(steps),
+            "completed": completed,
+            "steps": steps,
+            "joint_error_deg": float(np.mean(errors)),
+        }
+
+    def close(self) -> None:
+        """Close the environments."""
+        for _, first, noisy in self.slots:
+            first.env.close()
+            noisy.env.close()
 
 
 def episode_figures(pairs: Pairs) -> dict[str, float | int]:

@@ -139,6 +139,15 @@ class BCConfig:
     """Adam step size of the cloning."""
     batch_size: int = 256
     """Minibatch size of the cloning."""
+    check_noisy_starts: int | None = None
+    """After each fit, play the policy on every training reference from its first frame and
+    from this many noisy starts (the environments' start noise, seeds 1..N), as ``predyn eval
+    --noisy-starts N`` does, and report how many episodes complete. ``None``: no check."""
+    keep: Literal["last", "best"] = "last"
+    """The policy the cloning hands on (to PPO, or as the run's policy): the last round's, or
+    the round's whose check completed the most episodes (the lower mean joint error among
+    equals). The rounds go on from the last fit either way. ``best`` needs
+    ``check_noisy_starts``."""
 
 
 @dataclass(frozen=True)
@@ -369,6 +378,19 @@ def _check(config: TrainConfig) -> TrainConfig:
         raise InvalidTrainConfig(
             f"bc.expert_share: {bc.expert_share} is not allowed; use a share in [0, 1]"
         )
+    if bc.check_noisy_starts is not None and bc.check_noisy_starts < 0:
+        raise InvalidTrainConfig(
+            f"bc.check_noisy_starts: {bc.check_noisy_starts} is not allowed; use a whole "
+            "number >= 0"
+        )
+    if bc.keep not in ("last", "best"):
+        raise InvalidTrainConfig(f"bc.keep: {bc.keep!r} is not allowed; use last or best")
+    if bc.keep == "best" and bc.check_noisy_starts is None:
+        raise InvalidTrainConfig(
+            "bc.keep: best picks the round whose check completes most; set bc.check_noisy_starts"
+        )
+    if (bc.check_noisy_starts is not None or bc.keep == "best") and not config.references:
+        raise InvalidTrainConfig("bc.check_noisy_starts: the check plays the references; give some")
     if bc.expert == "mpc" and not config.references:
         raise InvalidTrainConfig(
             "bc.expert: the MPC corrects the reference's own actions; give references"

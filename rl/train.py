@@ -48,8 +48,10 @@ from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
+from predyn.envs.env_config import EnvConfig
 from predyn.rl.cloning import (
     Pairs,
+    PolicyCheck,
     ReferenceExpert,
     collect_pairs,
     episode_figures,
@@ -59,6 +61,7 @@ from predyn.rl.cloning import (
 from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config, to_dict
 from predyn.rl.dataset import reference_samples
 from predyn.rl.scenarios import Scenario, ScenarioEnv, scenario_from_reference
+from predyn.rl.scenarios import make_scenario_env as scenario_slot
 
 NORMALIZER_STD_FLOOR = 0.05
 """Smallest spread of an observation entry in the normaliser (m, rad, rad/s...): entries that
@@ -232,6 +235,35 @@ def observation_statistics(
     return mean.tolist(), std.tolist(), labels.mean(axis=0)
 
 
+NOT_IN_ROUNDS = ("rounds", "check_noisy_starts", "keep")
+"""``bc`` options a round's pairs do not depend on: later rounds, the checks of the fits and
+which fit is handed on (the rounds go on from the last fit whatever is kept)."""
+
+
+def policy_check(config: TrainConfig, scenarios: Sequence[Scenario]) -> PolicyCheck:
+    """The check of ``bc.check_noisy_starts`` on ``scenarios``.
+
+    Each scenario from its first frame and from noisy starts, with the run's environment
+    options and the policy's wrappers.
+    """
+    common = env_common(config)
+    slots = []
+    for scenario in scenarios:
+        first, noisy = (
+            scenario_slot(
+                config.task,
+                scenario,
+                config.observe_reference,
+                "first",
+                config.residual_rad,
+                **(common | {"reset_noise_rad": noise}),
+            )
+            for noise in (0.0, EnvConfig.reset_noise_rad)
+        )
+        slots.append((scenario.label, first, noisy))
+    return PolicyCheck(slots, int(config.bc.check_noisy_starts or 0))
+
+
 def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     """What a cloning round's pairs depend on: the run's options and the round's index.
 
@@ -241,7 +273,7 @@ def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     has and plays the new ones.
     """
     options = {k: v for k, v in to_dict(config).items() if k not in RESUMABLE_CHANGES}
-    options["bc"] = {k: v for k, v in options["bc"].items() if k != "rounds"}
+    options["bc"] = {k: v for k, v in options["bc"].items() if k not in NOT_IN_ROUNDS}
     options["ppo"] = {k: options["ppo"][k] for k in CLONED_NETWORK}
     text = json.dumps({"round": round_index, "options": options}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
@@ -263,7 +295,9 @@ def behaviour_cloning(
     (:mod:`predyn.rl.cloning`). After each round the policy mean is fitted to all pairs so far.
     With ``folder``, each round's pairs are written there (``round_<r>.npz``) and, with
     ``reuse``, a rerun of the same options (``bc.rounds`` may grow) reads them instead of
-    playing the round again.
+    playing the round again. With ``bc.check_noisy_starts``, each fit's policy is played on the
+    scenarios (:func:`policy_check`), and with ``bc.keep: best`` the best round's policy is
+    the one handed on.
 
     Raises:
         InvalidTrainConfig: no pair collected (no reference to imitate).
@@ -284,6 +318,8 @@ def behaviour_cloning(
     pairs = Pairs()
     rounds: list[dict[str, Any]] = []
     loss_value = math.nan
+    check = None if bc.check_noisy_starts is None else policy_check(config, scenarios)
+    best: tuple[tuple[int, float], int, dict[str, torch.Tensor]] | None = None
     for r in range(bc.rounds + 1):
         round_start = time.perf_counter()
         stamp = _cloning_stamp(config, r)
@@ -324,14 +360,34 @@ def behaviour_cloning(
             "final_mse": loss_value,
             "seconds": time.perf_counter() - round_start,
         }
-        rounds.append(figures)
         if bc.rounds or bc.expert == "mpc":
             progress(
                 f"  round {r}: {figures['completed']} of {figures['episodes']} episodes "
                 f"completed, {figures['mean_steps']:.0f} steps in the mean; fitted to "
                 f"{len(pairs)} pairs, mean squared action error {loss_value:.2e}"
             )
+        if check is not None:
+            checked = check.run(model.policy)
+            figures["check"] = checked
+            progress(
+                f"  round {r}'s policy alone: {checked['completed']} of {checked['episodes']} "
+                f"episodes completed (first frames and {check.noisy_starts} noisy start(s) "
+                f"each), {min(checked['steps'])}-{max(checked['steps'])} steps, joint error "
+                f"{checked['joint_error_deg']:.2f} deg"
+            )
+            score = (checked["completed"], -checked["joint_error_deg"])
+            if best is None or score > best[0]:
+                state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+                best = (score, r, state)
+        rounds.append(figures)
     env.close()
+    kept = bc.rounds
+    if check is not None:
+        check.close()
+    if bc.keep == "best" and best is not None:
+        kept = best[1]
+        model.policy.load_state_dict(best[2])
+        progress(f"behaviour cloning hands on round {kept}'s policy (the best checked)")
     seconds = time.perf_counter() - start
     progress(
         f"behaviour cloning: {len(pairs)} pairs, {bc.epochs} epochs, mean squared action "
@@ -344,6 +400,7 @@ def behaviour_cloning(
         "final_mse": loss_value,
         "seconds": seconds,
         "rounds": rounds,
+        "kept_round": kept,
     }
 
 

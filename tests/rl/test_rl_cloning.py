@@ -107,17 +107,52 @@ def test_bad_cloning_options_are_refused():
         load_train_config("aim", {**references, "bc.expert": "teacher"})
     with pytest.raises(InvalidTrainConfig, match="total_timesteps"):
         load_train_config("aim", {**references, "total_timesteps": -1})
+    with pytest.raises(InvalidTrainConfig, match="bc.keep: best picks"):
+        load_train_config("aim", {**references, "bc.keep": "best"})
+    with pytest.raises(InvalidTrainConfig, match="bc.keep: 'first' is not allowed"):
+        load_train_config("aim", {**references, "bc.keep": "first"})
+    with pytest.raises(InvalidTrainConfig, match="bc.check_noisy_starts: -1 is not allowed"):
+        load_train_config("aim", {**references, "bc.check_noisy_starts": -1})
     with pytest.raises(InvalidTrainConfig, match="bc.expert: the MPC corrects"):
         load_train_config("aim", {"bc.expert": "mpc"})
     config = load_train_config("aim", {**references, "bc.mpc.temperature": None})
     assert config.bc.mpc.temperature is None and config.bc.mpc.samples == 32
 
 
+def test_the_check_of_a_fit_plays_the_episodes_of_predyn_eval(tmp_path, training_reference):
+    """The check after a fit gives the steps and ends ``evaluate`` gives the written policy
+    on the same references, first frame and noisy starts."""
+    from predyn.rl.evaluate import evaluate
+    from predyn.rl.train import train
+
+    config = tiny_config(
+        training_reference,
+        total_timesteps=0,
+        hold_s=0.2,
+        bc={"episodes": 2, "epochs": 5, "check_noisy_starts": 2},
+    )
+    lines: list[str] = []
+    result = train(config, tmp_path / "run", progress=lines.append)
+    assert result.behaviour_cloning is not None
+    (only,) = result.behaviour_cloning["rounds"]
+    check = only["check"]
+    assert any("round 0's policy alone" in line for line in lines)
+    report = evaluate(
+        result.policy, [training_reference], tmp_path / "eval", record=False, noisy_starts=2,
+        progress=lambda _: None,
+    )
+    (row,) = report["targets"]
+    assert check["steps"] == [row["steps"], *row["noisy"]["steps"]]
+    completed = (row["end"] == "completed") + row["noisy"]["completed"]
+    assert check["episodes"] == 3 and check["completed"] == completed
+    assert check["joint_error_deg"] > 0.0
+
+
 @pytest.mark.slow
 def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training_reference):
     from predyn.rl.train import train
 
-    def config(rounds, learning_rate=1e-9):
+    def config(rounds, learning_rate=1e-9, **check):
         return tiny_config(
             training_reference,
             residual_rad=0.3,
@@ -126,6 +161,7 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
             bc={
                 "episodes": 2, "epochs": 60, "expert": "mpc", "rounds": rounds,
                 "mpc": {"samples": 4, "horizon": 4, "knot_steps": 2},
+                **check,
             },
             ppo={"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": learning_rate},
         )
@@ -153,11 +189,12 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
         observations, labels = data["observations"], data["labels"]
     predicted = np.asarray([model.predict(o, deterministic=True)[0] for o in observations])
     assert float(np.mean((predicted - labels) ** 2)) < 0.05
-    # A new run of the same options with one round more and another PPO step size, in the
-    # same folder, reads the two rounds instead of playing them again, fits the same policy
-    # to them and plays the third.
+    # A new run of the same options with one round more, another PPO step size and a check
+    # of each fit that keeps the best, in the same folder, reads the two rounds instead of
+    # playing them again, fits the same policy to them and plays the third.
     lines.clear()
-    again = train(config(2, 3e-4), tmp_path / "run", progress=lines.append)
+    best = {"check_noisy_starts": 1, "keep": "best"}
+    again = train(config(2, 3e-4, **best), tmp_path / "run", progress=lines.append)
     assert sum("read from" in line for line in lines) == 2
     assert not any("expert episode" in line or "round 1 episode" in line for line in lines)
     assert any("round 2 episode 2/2" in line for line in lines)
@@ -166,6 +203,17 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     assert [r["pairs"] for r in rounds[:2]] == [first["pairs"], second["pairs"]]
     assert rounds[1]["final_mse"] == pytest.approx(second["final_mse"], rel=1e-6)
     assert rounds[2]["pairs"] > second["pairs"]
+    # The policy written is the best checked round's: its check again gives that round's.
+    scores = [(r["check"]["completed"], -r["check"]["joint_error_deg"]) for r in rounds]
+    kept = again.behaviour_cloning["kept_round"]
+    assert kept == scores.index(max(scores))
+    assert f"hands on round {kept}'s policy" in "\n".join(lines)
+    from predyn.rl.train import policy_check
+
+    written, _ = load_policy(again.policy)
+    check = policy_check(config(2, **best), [scenario_from_reference(training_reference, "0")])
+    assert check.run(written.policy) == rounds[kept]["check"]
+    check.close()
     # Starting over (--fresh) plays every round again, and keeps what it plays.
     lines.clear()
     train(config(1), tmp_path / "run", progress=lines.append, resume=False)
