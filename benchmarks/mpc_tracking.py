@@ -10,7 +10,8 @@ each played twice: with the reference's own actions
 (:func:`predyn.rl.scenarios.reference_actions`) and with :class:`predyn.rl.mpc.SamplingMPC`
 correcting them. Each line gives the steps of the episode, how it ended (as ``predyn eval``
 says it), the mean joint tracking error, the aim error at the task's duration (aiming tasks,
-as ``predyn eval`` measures it) and, for the MPC, the seconds of planning per control step.
+as ``predyn eval`` measures it, and with the eye as the environment and the MPC's aim weight
+do) and, for the MPC, the seconds of planning per control step.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from predyn.envs.env_config import EnvConfig
+from predyn.envs.rewards import sight_error
 from predyn.rl.config import load_train_config
 from predyn.rl.dataset import reference_samples
 from predyn.rl.evaluate import end_reason
@@ -54,7 +56,7 @@ def episode(
     errors: list[float] = []
     planning = 0.0
     aim_step = round(env.task.duration_s / env.config.control_dt)
-    aim_deg = math.nan
+    aim_deg = eye_deg = math.nan
     terminated = truncated = False
     info: dict[str, Any] = {}
     while not (terminated or truncated):
@@ -67,7 +69,9 @@ def episode(
         _, _, terminated, truncated, info = slot.env.step(action)
         errors.append(float(info["joint_error_deg"]))
         if env.step_count == aim_step and env.task.aim:
-            aim_deg = math.degrees(env.aim_error_rad)
+            x = env.data.site_xpos
+            aim_deg = math.degrees(sight_error(x[env.rear_site], x[env.front_site], env.target))
+            eye_deg = math.degrees(env.aim_error_rad)
     steps = len(errors)
     slot.env.close()
     return {
@@ -75,6 +79,7 @@ def episode(
         "end": end_reason(env, info) if terminated else "completed",
         "joint_error_deg": float(np.mean(errors)),
         "aim_error_deg": aim_deg,
+        "eye_aim_error_deg": eye_deg,
         "planning_s_per_step": planning / steps if controller is not None else math.nan,
     }
 
@@ -119,7 +124,8 @@ def main() -> None:
                 print(
                     f"{name} {start}, {label}: {row['steps']} steps, {row['end']}, joint error "
                     f"{row['joint_error_deg']:.2f} deg, aim error at T "
-                    f"{row['aim_error_deg']:.2f} deg{timing}",
+                    f"{row['aim_error_deg']:.2f} deg (with the eye {row['eye_aim_error_deg']:.2f})"
+                    f"{timing}",
                     flush=True,
                 )
     if args.out is not None:

@@ -98,6 +98,18 @@ def aim_error(
     return max(_angle(sight, to_target), _angle(to_front, to_target))
 
 
+def sight_error(rear_sight: FloatArray, front_sight: FloatArray, target: FloatArray) -> float:
+    """Angle between the sight line and the line from the rear sight to the target, rad.
+
+    The figure ``predyn eval`` reports: the rifle's pointing alone, without the eye of
+    :func:`aim_error`.
+    """
+    rx, ry, rz = np.asarray(rear_sight, dtype=float).tolist()
+    fx, fy, fz = np.asarray(front_sight, dtype=float).tolist()
+    tx, ty, tz = np.asarray(target, dtype=float).tolist()
+    return _angle(_unit((fx - rx, fy - ry, fz - rz)), _unit((tx - rx, ty - ry, tz - rz)))
+
+
 def contact_share(scheduled: Sequence[bool], touching: Sequence[bool]) -> float:
     """Share of the areas the schedule puts on the ground that are touching it (1 if none)."""
     wanted = np.asarray(scheduled, dtype=bool)

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from predyn.envs import rewards
 from predyn.rl.mpc import MPCConfig, SamplingMPC
 from predyn.rl.scenarios import ScenarioEnv, ScenarioSlot
 
@@ -242,17 +243,28 @@ class PolicyCheck:
     noisy_starts: int
 
     def run(self, policy: ActorCriticPolicy) -> dict[str, Any]:
-        """Episodes played and completed, their steps and the mean joint error, deg."""
-        completed, steps, errors = 0, [], []
+        """What the policy does from the starts.
+
+        The episodes played and completed, their steps, the mean joint error (deg) and, on an
+        aiming task, the mean aim error at the task's duration of the first-frame episodes
+        that reach it, as ``predyn eval`` measures it (deg; NaN if none does).
+        """
+        completed, steps, errors, aims = 0, [], [], []
         for _, first, noisy in self.slots:
             for seed in range(self.noisy_starts + 1):
-                env = (first if seed == 0 else noisy).env
+                slot = first if seed == 0 else noisy
+                env, u = slot.env, slot.unwrapped
+                aim_step = round(u.task.duration_s / u.config.control_dt)
                 obs, _ = env.reset(seed=seed)
                 episode: list[float] = []
                 while True:
                     action = policy.predict(obs, deterministic=True)[0]
                     obs, _, terminated, truncated, info = env.step(action)
                     episode.append(float(info["joint_error_deg"]))
+                    if seed == 0 and u.task.aim and u.step_count == aim_step:
+                        x = u.data.site_xpos
+                        error = rewards.sight_error(x[u.rear_site], x[u.front_site], u.target)
+                        aims.append(math.degrees(error))
                     if terminated or truncated:
                         break
                 completed += bool(truncated and not terminated)
@@ -263,6 +275,7 @@ class PolicyCheck:
             "completed": completed,
             "steps": steps,
             "joint_error_deg": float(np.mean(errors)),
+            "aim_error_deg": float(np.mean(aims)) if aims else math.nan,
         }
 
     def close(self) -> None:

@@ -146,9 +146,7 @@ def sight_error_deg(model: mujoco.MjModel, data: mujoco.MjData, target: FloatArr
     """Angle between the sight line and the rear sight to ``target`` line, at ``data``, deg."""
     rear = data.site("rifle_rear_sight").xpos
     front = data.site("rifle_front_sight").xpos
-    sight, aim = front - rear, target - rear
-    cos = float(sight @ aim / (np.linalg.norm(sight) * np.linalg.norm(aim)))
-    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
+    return math.degrees(rewards.sight_error(rear, front, target))
 
 
 def _areas_at(env: PredynEnv, data: mujoco.MjData) -> list[ContactArea]:

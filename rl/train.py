@@ -373,7 +373,8 @@ def behaviour_cloning(
                 f"  round {r}'s policy alone: {checked['completed']} of {checked['episodes']} "
                 f"episodes completed (first frames and {check.noisy_starts} noisy start(s) "
                 f"each), {min(checked['steps'])}-{max(checked['steps'])} steps, joint error "
-                f"{checked['joint_error_deg']:.2f} deg"
+                f"{checked['joint_error_deg']:.2f} deg, aim error at the task's end "
+                f"{checked['aim_error_deg']:.2f} deg (first frames)"
             )
             score = (checked["completed"], -checked["joint_error_deg"])
             if best is None or score > best[0]:

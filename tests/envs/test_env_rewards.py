@@ -59,6 +59,13 @@ def test_aim_error_and_contacts_and_margins():
     assert rewards.aim_error(eye, rear, front, np.array([10.0, 0, 0])) < 1e-12
     err = rewards.aim_error(eye, rear, front, np.array([10.0, 10.0, 0]))
     assert math.isclose(err, math.pi / 4)
+    # The rifle's pointing alone: an eye off the line does not count, the rear sight is the
+    # apex (the target 10 m along and 1 m off the line from it).
+    far_eye = np.array([0.0, 0.3, 0.2])
+    assert rewards.aim_error(far_eye, rear, front, np.array([10.0, 0, 0])) > 0.01
+    assert rewards.sight_error(rear, front, np.array([10.0, 0, 0])) < 1e-12
+    off = rewards.sight_error(rear, front, np.array([10.1, 1.0, 0]))
+    assert math.isclose(off, math.atan2(1.0, 10.0))
     assert rewards.contact_share([True, True, False], [True, False, True]) == 0.5
     assert rewards.contact_share([False], [False]) == 1.0
     weight, stature = 800.0, 1.75

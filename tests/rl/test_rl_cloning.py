@@ -146,6 +146,9 @@ def test_the_check_of_a_fit_plays_the_episodes_of_predyn_eval(tmp_path, training
     completed = (row["end"] == "completed") + row["noisy"]["completed"]
     assert check["episodes"] == 3 and check["completed"] == completed
     assert check["joint_error_deg"] > 0.0
+    # The aim error where evaluate measures it, at the task's duration (1 s, 50 steps).
+    assert row["steps"] >= 50
+    assert check["aim_error_deg"] == pytest.approx(row["policy"]["aim_error_deg"], rel=1e-9)
 
 
 @pytest.mark.slow
