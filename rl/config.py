@@ -464,23 +464,40 @@ def load_train_config(
 
 
 def nest(flat: Mapping[str, Any]) -> dict[str, Any]:
-    """``{"ppo.learning_rate": 1e-3}`` as ``{"ppo": {"learning_rate": 1e-3}}``."""
+    """``{"ppo.learning_rate": 1e-3}`` as ``{"ppo": {"learning_rate": 1e-3}}``.
+
+    Keys into the same section merge at every depth (``bc.mpc.samples`` and
+    ``bc.mpc.threads`` both reach ``bc.mpc``).
+    """
     out: dict[str, Any] = {}
     for key, value in flat.items():
         head, _, rest = key.partition(".")
         if rest:
-            inner = out.setdefault(head, {})
-            if not isinstance(inner, dict):
-                raise InvalidTrainConfig(f"{head}: given both as a value and as a section")
-            inner.update(nest({rest: value}))
+            section = nest({rest: value})
         elif isinstance(value, Mapping):
-            inner = out.setdefault(head, {})
-            if not isinstance(inner, dict):
-                raise InvalidTrainConfig(f"{head}: given both as a value and as a section")
-            inner.update(nest(value))
+            section = nest(value)
         else:
+            if isinstance(out.get(head), dict):
+                raise InvalidTrainConfig(f"{head}: given both as a value and as a section")
             out[head] = value
+            continue
+        inner = out.setdefault(head, {})
+        if not isinstance(inner, dict):
+            raise InvalidTrainConfig(f"{head}: given both as a value and as a section")
+        _merge(inner, section, head)
     return out
+
+
+def _merge(into: dict[str, Any], section: Mapping[str, Any], prefix: str) -> None:
+    """Merge the nested ``section`` into ``into`` (both ``nest``'s), entry by entry."""
+    for key, value in section.items():
+        here = into.get(key)
+        if isinstance(value, dict) and isinstance(here, dict):
+            _merge(here, value, f"{prefix}.{key}")
+        elif isinstance(value, dict) != isinstance(here, dict) and key in into:
+            raise InvalidTrainConfig(f"{prefix}.{key}: given both as a value and as a section")
+        else:
+            into[key] = value
 
 
 def to_dict(config: TrainConfig) -> dict[str, Any]:

@@ -54,6 +54,15 @@ def test_named_configs_load_and_override_defaults():
         "ppo": {"n_steps": 8},
         "bc": {"episodes": 2},
     }
+    # Dotted keys into one section merge at every depth, as --set gives them one by one.
+    both = load_train_config(
+        "kneel_mpc",
+        {"references": ["x"], "bc.mpc.aim_weight": 20.0, "bc.mpc.threads": 1, "bc.epochs": 7},
+    )
+    assert (both.bc.mpc.aim_weight, both.bc.mpc.threads, both.bc.epochs) == (20.0, 1, 7)
+    assert both.bc.mpc.temperature == 0.2 and both.bc.rounds == 3  # the file's, kept
+    with pytest.raises(InvalidTrainConfig, match="bc.mpc: given both as a value and as a"):
+        nest({"bc.mpc.threads": 1, "bc.mpc": 2})
 
 
 def test_config_files_read_exponent_numbers_as_numbers(tmp_path):
