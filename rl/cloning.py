@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol, cast
 
 import numpy as np
@@ -283,6 +284,38 @@ class PolicyCheck:
         for _, first, noisy in self.slots:
             first.env.close()
             noisy.env.close()
+
+
+def plot_rounds(rounds: Sequence[Mapping[str, Any]], kept: int, path: Path) -> Path:
+    """The checked figures of each round's fit (``rounds[i]["check"]``), the kept one marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    index = [int(r["round"]) for r in rounds]
+    checks = [r["check"] for r in rounds]
+    panels = (
+        ("completed, policy alone", [c["completed"] / c["episodes"] for c in checks]),
+        ("mean joint error, deg", [c["joint_error_deg"] for c in checks]),
+        ("aim error at the task's end, deg", [c["aim_error_deg"] for c in checks]),
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    for ax, (title, values) in zip(axes, panels, strict=True):
+        ax.plot(index, values, "o-")
+        if kept in index:
+            ax.plot([kept], [values[index.index(kept)]], "r*", markersize=14, label="kept")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("round")
+        ax.set_xticks(index)
+    axes[0].set_ylim(-0.05, 1.05)
+    axes[0].axhline(0.95, color="grey", linestyle=":", label="goal 95 %")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"each fit's policy on the training references ({checks[0]['episodes']} episodes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def episode_figures(pairs: Pairs) -> dict[str, float | int]:

@@ -57,6 +57,7 @@ from predyn.rl.cloning import (
     episode_figures,
     expert_of,
     fit_mean,
+    plot_rounds,
 )
 from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config, to_dict
 from predyn.rl.dataset import reference_samples
@@ -389,6 +390,8 @@ def behaviour_cloning(
         kept = best[1]
         model.policy.load_state_dict(best[2])
         progress(f"behaviour cloning hands on round {kept}'s policy (the best checked)")
+    if check is not None and folder is not None:
+        progress(f"  the rounds' checks: {plot_rounds(rounds, kept, folder / 'rounds.png')}")
     seconds = time.perf_counter() - start
     progress(
         f"behaviour cloning: {len(pairs)} pairs, {bc.epochs} epochs, mean squared action "

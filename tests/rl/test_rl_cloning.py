@@ -211,6 +211,7 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     kept = again.behaviour_cloning["kept_round"]
     assert kept == scores.index(max(scores))
     assert f"hands on round {kept}'s policy" in "\n".join(lines)
+    assert (tmp_path / "run" / "cloning" / "rounds.png").stat().st_size > 10_000
     from predyn.rl.train import policy_check
 
     written, _ = load_policy(again.policy)
