@@ -390,7 +390,9 @@ def _check(config: TrainConfig) -> TrainConfig:
             "bc.keep: best picks the round whose check completes most; set bc.check_noisy_starts"
         )
     if (bc.check_noisy_starts is not None or bc.keep == "best") and not config.references:
-        raise InvalidTrainConfig("bc.check_noisy_starts: the check plays the references; give some")
+        raise InvalidTrainConfig(
+            "bc.check_noisy_starts: the check plays the training references; give references"
+        )
     if bc.expert == "mpc" and not config.references:
         raise InvalidTrainConfig(
             "bc.expert: the MPC corrects the reference's own actions; give references"

@@ -1,10 +1,12 @@
 # Kneel and aim, cloned from the sampling MPC with DAgger (docs/policies.md, "Cloning the MPC
-# with DAgger"). The action corrects the servo targets of the reference's own actions by at
-# most 0.3 rad. The MPC (32 samples, weighted mean at temperature 0.2, on two threads) labels 18
-# episodes of its own, then three rounds of 18 in which the policy acts at half the steps; the
-# policy is fitted to all pairs after each round. About 22 minutes on 2 cores; no PPO step. On
-# the 9 cold-solved kneel references it completes all 9 from the first frame and all 18 noisy
-# starts, joint error 2.2-2.7 deg.
+# with DAgger" and "An aiming MPC, and the best of the rounds"). The action corrects the servo
+# targets of the reference's own actions by at most 0.3 rad. The MPC (32 samples, weighted
+# mean at temperature 0.2, the sight line's error weighted from the task's end on) labels 18
+# episodes of its own, then four rounds of 18 in which the policy acts at half the steps; the
+# policy is fitted to all pairs after each round, and each fit is played alone on the 9
+# training references from the first frame and 2 noisy starts. The best of the five fits is
+# kept: about 31 minutes on one core, no PPO step. On the 9 cold-solved kneel references it
+# completes 26 of those 27 episodes, joint error 2.2 deg, aim error 5.5 deg.
 task: kneel
 control_frequency_hz: 50
 include_unconverged: true
@@ -25,7 +27,10 @@ ppo:
 bc:
   episodes: 18
   expert: mpc
-  rounds: 3
+  rounds: 4
   epochs: 60
+  check_noisy_starts: 2
+  keep: best
   mpc:
-    threads: 2
+    aim_weight: 20.0
+    threads: 1

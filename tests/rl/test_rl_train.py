@@ -44,8 +44,13 @@ def test_named_configs_load_and_override_defaults():
     )
     assert reference_init(load_train_config("kneel", {"reference_state_init": False})) == "first"
     cloned = load_train_config("kneel_mpc", {"references": ["somewhere"]})
-    assert (cloned.bc.expert, cloned.bc.rounds, cloned.total_timesteps) == ("mpc", 3, 0)
+    assert (cloned.bc.expert, cloned.bc.rounds, cloned.total_timesteps) == ("mpc", 4, 0)
     assert cloned.bc.mpc.temperature == 0.2 and cloned.residual_rad == 0.3
+    assert (cloned.bc.mpc.aim_weight, cloned.bc.check_noisy_starts, cloned.bc.keep) == (
+        20.0,
+        2,
+        "best",
+    )
     with pytest.raises(InvalidTrainConfig, match="give references|need references"):
         load_train_config("kneel_mpc")
     prone = load_train_config("prone")
@@ -57,10 +62,10 @@ def test_named_configs_load_and_override_defaults():
     # Dotted keys into one section merge at every depth, as --set gives them one by one.
     both = load_train_config(
         "kneel_mpc",
-        {"references": ["x"], "bc.mpc.aim_weight": 20.0, "bc.mpc.threads": 1, "bc.epochs": 7},
+        {"references": ["x"], "bc.mpc.aim_weight": 5.0, "bc.mpc.threads": 2, "bc.epochs": 7},
     )
-    assert (both.bc.mpc.aim_weight, both.bc.mpc.threads, both.bc.epochs) == (20.0, 1, 7)
-    assert both.bc.mpc.temperature == 0.2 and both.bc.rounds == 3  # the file's, kept
+    assert (both.bc.mpc.aim_weight, both.bc.mpc.threads, both.bc.epochs) == (5.0, 2, 7)
+    assert both.bc.mpc.temperature == 0.2 and both.bc.rounds == 4  # the file's, kept
     with pytest.raises(InvalidTrainConfig, match="bc.mpc: given both as a value and as a"):
         nest({"bc.mpc.threads": 1, "bc.mpc": 2})
 
