@@ -199,6 +199,16 @@ def collect_pairs(
     return pairs
 
 
+def step_size(learning_rate: float, step: int, steps: int, schedule: str) -> float:
+    """Adam's step size at minibatch ``step`` of a fit of ``steps``.
+
+    ``constant``: ``learning_rate``; ``cosine``: from it to 0 along half a cosine.
+    """
+    if schedule == "cosine":
+        return learning_rate * 0.5 * (1.0 + math.cos(math.pi * step / max(steps, 1)))
+    return learning_rate
+
+
 def fit_mean(
     policy: ActorCriticPolicy,
     observations: NDArray[np.float64],
@@ -207,18 +217,28 @@ def fit_mean(
     learning_rate: float,
     batch_size: int,
     seed: int,
+    schedule: str = "constant",
 ) -> float:
-    """Fit the policy's mean action to ``labels`` by minibatch Adam; the last epoch's MSE."""
+    """Fit the policy's mean action to ``labels`` by minibatch Adam; the last epoch's MSE.
+
+    ``schedule`` (:func:`step_size`): with ``cosine`` the last minibatches hardly move the
+    policy, so the fit does not end on the noise of its last few steps.
+    """
     policy.set_training_mode(True)
     x = torch.as_tensor(observations, dtype=torch.float32)
     y = torch.as_tensor(labels, dtype=torch.float32)
     optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
     generator = torch.Generator().manual_seed(seed)
+    steps = epochs * math.ceil(len(x) / batch_size)
+    step = 0
     loss_value = math.nan
     for _ in range(epochs):
         order = torch.randperm(len(x), generator=generator)
         total = 0.0
         for begin in range(0, len(x), batch_size):
+            for group in optimizer.param_groups:
+                group["lr"] = step_size(learning_rate, step, steps, schedule)
+            step += 1
             index = order[begin : begin + batch_size]
             distribution = cast(DiagGaussianDistribution, policy.get_distribution(x[index]))
             loss = torch.mean((distribution.distribution.mean - y[index]) ** 2)

@@ -137,6 +137,11 @@ class BCConfig:
     """Passes over the collected pairs."""
     learning_rate: float = 1e-3
     """Adam step size of the cloning."""
+    schedule: Literal["constant", "cosine"] = "constant"
+    """The cloning's step size over each fit: ``constant``, or ``cosine``, falling to 0 along
+    half a cosine, so that a fit does not end on the noise of its last minibatches (on the
+    kneel, the policy alone completes 11-26 of 27 checked episodes after constant-step fits to
+    the same pairs, 24-25 after cosine ones; docs/policies.md)."""
     batch_size: int = 256
     """Minibatch size of the cloning."""
     check_noisy_starts: int | None = None

@@ -352,7 +352,7 @@ def behaviour_cloning(
         observations, labels = pairs.arrays()
         loss_value = fit_mean(
             model.policy, observations, labels, bc.epochs, bc.learning_rate, bc.batch_size,
-            config.seed + r,
+            config.seed + r, bc.schedule,
         )
         figures = {
             "round": r,

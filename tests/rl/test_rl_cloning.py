@@ -119,6 +119,36 @@ def test_bad_cloning_options_are_refused():
     assert config.bc.mpc.temperature is None and config.bc.mpc.samples == 32
 
 
+def test_a_cosine_fit_does_not_end_on_its_last_minibatches(training_reference):
+    """The cosine schedule falls from the step size to 0 along half a cosine. Two fits from the
+    same policy on the same pairs, in other minibatch orders, end nearer each other with it than
+    at a constant step size: the end of a constant fit is the noise of its last steps."""
+    from stable_baselines3 import PPO
+
+    from predyn.rl.cloning import fit_mean, step_size
+
+    assert step_size(1e-3, 0, 100, "cosine") == 1e-3
+    assert step_size(1e-3, 50, 100, "cosine") == pytest.approx(5e-4)
+    assert step_size(1e-3, 100, 100, "cosine") == pytest.approx(0.0, abs=1e-18)
+    assert step_size(1e-3, 77, 100, "constant") == 1e-3
+    env = _env(training_reference)
+    obs = np.asarray([env.reset(seed=s)[0] for s in range(128)])
+    rng = np.random.default_rng(0)
+    labels = rng.uniform(-0.5, 0.5, (128, env.action_space.shape[0])).astype(np.float32)
+    model = PPO("MlpPolicy", env, seed=0, device="cpu")
+    start = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    spread = {}
+    for schedule in ("constant", "cosine"):
+        means = []
+        for seed in (1, 2):
+            model.policy.load_state_dict(start)
+            fit_mean(model.policy, obs, labels, 20, 3e-3, 16, seed, schedule)
+            means.append(model.policy.predict(obs, deterministic=True)[0])
+        spread[schedule] = float(np.mean((means[0] - means[1]) ** 2))
+    env.close()
+    assert spread["cosine"] < 0.5 * spread["constant"]
+
+
 def test_the_check_of_a_fit_plays_the_episodes_of_predyn_eval(tmp_path, training_reference):
     """The check after a fit gives the steps and ends ``evaluate`` gives the written policy
     on the same references, first frame and noisy starts."""
