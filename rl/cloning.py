@@ -14,19 +14,16 @@ expert's label in the policy's units (corrections with ``residual_rad``). The ex
 with Gaussian noise on the played (not the labelled) action; given a policy, the policy's own
 mean action is played instead at a share of the steps, so the expert labels the states the
 policy visits (DAgger, Ross, Gordon and Bagnell 2011). :func:`fit_mean` fits the policy's
-mean to the pairs by least squares. :class:`PolicyCheck` plays the fitted policy alone, as
-``predyn eval`` does, so the rounds can be compared (DAgger's guarantee is for the best of its
-policies, not the last).
+mean to the pairs by least squares.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Protocol, cast
+from typing import Protocol, cast
 
 import numpy as np
 import torch
@@ -34,7 +31,6 @@ from numpy.typing import NDArray
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from predyn.envs import rewards
 from predyn.rl.mpc import MPCConfig, SamplingMPC
 from predyn.rl.scenarios import ScenarioEnv, ScenarioSlot
 
@@ -249,93 +245,6 @@ def fit_mean(
         loss_value = total / len(x)
     policy.set_training_mode(False)
     return loss_value
-
-
-@dataclass
-class PolicyCheck:
-    """Deterministic episodes of a policy on the starts ``predyn eval`` plays.
-
-    Each scenario's first frame, and ``noisy_starts`` starts with joint noise (seeds 1..N).
-    ``slots`` holds, per scenario, its label, its environment without start noise and, for the
-    noisy starts, one with it (first-frame starts, the policy's wrappers).
-    """
-
-    slots: list[tuple[str, ScenarioSlot, ScenarioSlot]]
-    noisy_starts: int
-
-    def run(self, policy: ActorCriticPolicy) -> dict[str, Any]:
-        """What the policy does from the starts.
-
-        The episodes played and completed, their steps, the mean joint error (deg) and, on an
-        aiming task, the mean aim error at the task's duration of the first-frame episodes
-        that reach it, as ``predyn eval`` measures it (deg; NaN if none does).
-        """
-        completed, steps, errors, aims = 0, [], [], []
-        for _, first, noisy in self.slots:
-            for seed in range(self.noisy_starts + 1):
-                slot = first if seed == 0 else noisy
-                env, u = slot.env, slot.unwrapped
-                aim_step = round(u.task.duration_s / u.config.control_dt)
-                obs, _ = env.reset(seed=seed)
-                episode: list[float] = []
-                while True:
-                    action = policy.predict(obs, deterministic=True)[0]
-                    obs, _, terminated, truncated, info = env.step(action)
-                    episode.append(float(info["joint_error_deg"]))
-                    if seed == 0 and u.task.aim and u.step_count == aim_step:
-                        x = u.data.site_xpos
-                        error = rewards.sight_error(x[u.rear_site], x[u.front_site], u.target)
-                        aims.append(math.degrees(error))
-                    if terminated or truncated:
-                        break
-                completed += bool(truncated and not terminated)
-                steps.append(len(episode))
-                errors.append(float(np.mean(episode)))
-        return {
-            "episodes": len(steps),
-            "completed": completed,
-            "steps": steps,
-            "joint_error_deg": float(np.mean(errors)),
-            "aim_error_deg": float(np.mean(aims)) if aims else math.nan,
-        }
-
-    def close(self) -> None:
-        """Close the environments."""
-        for _, first, noisy in self.slots:
-            first.env.close()
-            noisy.env.close()
-
-
-def plot_rounds(rounds: Sequence[Mapping[str, Any]], kept: int, path: Path) -> Path:
-    """The checked figures of each round's fit (``rounds[i]["check"]``), the kept one marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    index = [int(r["round"]) for r in rounds]
-    checks = [r["check"] for r in rounds]
-    panels = (
-        ("completed, policy alone", [c["completed"] / c["episodes"] for c in checks]),
-        ("mean joint error, deg", [c["joint_error_deg"] for c in checks]),
-        ("aim error at the task's end, deg", [c["aim_error_deg"] for c in checks]),
-    )
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
-    for ax, (title, values) in zip(axes, panels, strict=True):
-        ax.plot(index, values, "o-")
-        if kept in index:
-            ax.plot([kept], [values[index.index(kept)]], "r*", markersize=14, label="kept")
-        ax.set_title(title, fontsize=9)
-        ax.set_xlabel("round")
-        ax.set_xticks(index)
-    axes[0].set_ylim(-0.05, 1.05)
-    axes[0].axhline(0.95, color="grey", linestyle=":", label="goal 95 %")
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"each fit's policy on the training references ({checks[0]['episodes']} episodes)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 def episode_figures(pairs: Pairs) -> dict[str, float | int]:

@@ -184,10 +184,7 @@ def motion_figures(
     discomfort = np.array(
         [rewards.joint_discomfort(row[7:], env.joint_lower, env.joint_upper) for row in q]
     )
-    end = int(np.argmin(np.abs(motion.times - duration_s)))
-    data.qpos[:] = motion.qpos[end]
-    mujoco.mj_kinematics(model, data)
-    aim = sight_error_deg(model, data, target) if env.task.aim else math.nan
+    aim = end_aim_deg(env, motion, target, duration_s)
     margin = math.inf
     for k in range(len(motion.times)):
         if not motion.active[k].any():
@@ -207,6 +204,16 @@ def motion_figures(
         "min_ncm_margin_m": margin if math.isfinite(margin) else -math.inf,
         "infeasible_contact_share": float(np.mean(~motion.feasible)),
     }
+
+
+def end_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float) -> float:
+    """The aim error at the motion's frame nearest ``duration_s``, deg (NaN: no aim task)."""
+    if not env.task.aim:
+        return math.nan
+    data = mujoco.MjData(env.model)
+    data.qpos[:] = motion.qpos[int(np.argmin(np.abs(motion.times - duration_s)))]
+    mujoco.mj_kinematics(env.model, data)
+    return sight_error_deg(env.model, data, target)
 
 
 def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
@@ -740,6 +747,99 @@ def _noisy_episodes(
         "steps": [run.steps for run in runs],
         "ends": [run.end for run in runs],
     }
+
+
+@dataclass
+class PolicyCheck:
+    """A policy's episodes on its training references, as :func:`evaluate` plays them.
+
+    Each reference from its first frame, and ``noisy_starts`` starts with the environments'
+    start noise (seeds 1..N). ``starts`` holds, per reference, the policy's environment
+    without and with that noise (:func:`_policy_environment`), its table and its target.
+    """
+
+    starts: list[tuple[tuple[Any, PredynEnv], tuple[Any, PredynEnv], ReferenceTable, FloatArray]]
+    noisy_starts: int
+
+    def run(self, policy: Any) -> dict[str, Any]:
+        """What ``policy`` does from the starts.
+
+        The episodes played and completed, their steps, the mean joint error (deg) and the
+        mean aim error at the task's duration of the first-frame episodes that reach it (deg;
+        NaN if none does, or on a task without aim).
+        """
+        episodes, aims = [], []
+        for first, noisy, table, target in self.starts:
+            for seed in range(self.noisy_starts + 1):
+                slot_env, env = first if seed == 0 else noisy
+                episode = run_policy(policy, slot_env, env, table, seed)
+                episodes.append(episode)
+                duration = env.task.duration_s
+                if seed == 0 and episode.motion.times[-1] >= duration - 1e-9:
+                    aims.append(end_aim_deg(env, episode.motion, target, duration))
+        finite = [a for a in aims if math.isfinite(a)]
+        return {
+            "episodes": len(episodes),
+            "completed": sum(not e.fell for e in episodes),
+            "steps": [e.steps for e in episodes],
+            "joint_error_deg": float(np.mean([e.joint_error_deg for e in episodes])),
+            "aim_error_deg": float(np.mean(finite)) if finite else math.nan,
+        }
+
+    def close(self) -> None:
+        """Close the environments."""
+        for first, noisy, _, _ in self.starts:
+            first[0].close()
+            noisy[0].close()
+
+
+def training_check(meta: dict[str, Any], noisy_starts: int) -> PolicyCheck:
+    """The :class:`PolicyCheck` of a policy described by ``meta`` (its ``policy.json``).
+
+    Raises:
+        InvalidEvaluation: its training references are not at hand.
+    """
+    samples = training_samples(meta)
+    if not samples:
+        raise InvalidEvaluation("the check plays the policy's training references: none found")
+    task = str(meta["task"])
+    starts = []
+    for sample in samples:
+        first = _policy_environment(task, sample, meta, "reference", None)
+        noisy = _policy_environment(
+            task, sample, meta, "reference", None, EnvConfig.reset_noise_rad
+        )
+        reference = cast(Reference, first[1].reference)
+        table = ReferenceTable(reference, first[1])
+        starts.append((first, noisy, table, np.asarray(sample.target, dtype=float)))
+    return PolicyCheck(starts, noisy_starts)
+
+
+def plot_rounds(rounds: Sequence[Mapping[str, Any]], kept: int, path: Path) -> Path:
+    """Each cloning round's check (``rounds[i]["check"]``), the kept round marked."""
+    index = [int(r["round"]) for r in rounds]
+    checks = [r["check"] for r in rounds]
+    panels = (
+        ("completed, policy alone", [c["completed"] / c["episodes"] for c in checks]),
+        ("mean joint error, deg", [c["joint_error_deg"] for c in checks]),
+        ("aim error at the task's end, deg", [c["aim_error_deg"] for c in checks]),
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    for ax, (title, values) in zip(axes, panels, strict=True):
+        ax.plot(index, values, "o-")
+        if kept in index:
+            ax.plot([kept], [values[index.index(kept)]], "r*", markersize=14, label="kept")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("round")
+        ax.set_xticks(index)
+    axes[0].set_ylim(-0.05, 1.05)
+    axes[0].axhline(0.95, color="grey", linestyle=":", label="goal 95 %")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"each fit's policy on the training references ({checks[0]['episodes']} episodes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _json_number(value: Any) -> Any:

@@ -48,21 +48,17 @@ from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
-from predyn.envs.env_config import EnvConfig
 from predyn.rl.cloning import (
     Pairs,
-    PolicyCheck,
     ReferenceExpert,
     collect_pairs,
     episode_figures,
     expert_of,
     fit_mean,
-    plot_rounds,
 )
 from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config, to_dict
 from predyn.rl.dataset import reference_samples
 from predyn.rl.scenarios import Scenario, ScenarioEnv, scenario_from_reference
-from predyn.rl.scenarios import make_scenario_env as scenario_slot
 
 NORMALIZER_STD_FLOOR = 0.05
 """Smallest spread of an observation entry in the normaliser (m, rad, rad/s...): entries that
@@ -241,30 +237,6 @@ NOT_IN_ROUNDS = ("rounds", "check_noisy_starts", "keep")
 which fit is handed on (the rounds go on from the last fit whatever is kept)."""
 
 
-def policy_check(config: TrainConfig, scenarios: Sequence[Scenario]) -> PolicyCheck:
-    """The check of ``bc.check_noisy_starts`` on ``scenarios``.
-
-    Each scenario from its first frame and from noisy starts, with the run's environment
-    options and the policy's wrappers.
-    """
-    common = env_common(config)
-    slots = []
-    for scenario in scenarios:
-        first, noisy = (
-            scenario_slot(
-                config.task,
-                scenario,
-                config.observe_reference,
-                "first",
-                config.residual_rad,
-                **(common | {"reset_noise_rad": noise}),
-            )
-            for noise in (0.0, EnvConfig.reset_noise_rad)
-        )
-        slots.append((scenario.label, first, noisy))
-    return PolicyCheck(slots, int(config.bc.check_noisy_starts or 0))
-
-
 def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     """What a cloning round's pairs depend on: the run's options and the round's index.
 
@@ -297,8 +269,9 @@ def behaviour_cloning(
     With ``folder``, each round's pairs are written there (``round_<r>.npz``) and, with
     ``reuse``, a rerun of the same options (``bc.rounds`` may grow) reads them instead of
     playing the round again. With ``bc.check_noisy_starts``, each fit's policy is played on the
-    scenarios (:func:`policy_check`), and with ``bc.keep: best`` the best round's policy is
-    the one handed on.
+    training references as ``predyn eval`` plays them
+    (:class:`~predyn.rl.evaluate.PolicyCheck`), and with ``bc.keep: best`` the best round's
+    policy is the one handed on.
 
     Raises:
         InvalidTrainConfig: no pair collected (no reference to imitate).
@@ -319,7 +292,11 @@ def behaviour_cloning(
     pairs = Pairs()
     rounds: list[dict[str, Any]] = []
     loss_value = math.nan
-    check = None if bc.check_noisy_starts is None else policy_check(config, scenarios)
+    check = None
+    if bc.check_noisy_starts is not None:
+        from predyn.rl.evaluate import training_check  # evaluate imports this module
+
+        check = training_check(policy_meta(config), bc.check_noisy_starts)
     best: tuple[tuple[int, float], int, dict[str, torch.Tensor]] | None = None
     for r in range(bc.rounds + 1):
         round_start = time.perf_counter()
@@ -391,6 +368,8 @@ def behaviour_cloning(
         model.policy.load_state_dict(best[2])
         progress(f"behaviour cloning hands on round {kept}'s policy (the best checked)")
     if check is not None and folder is not None:
+        from predyn.rl.evaluate import plot_rounds
+
         progress(f"  the rounds' checks: {plot_rounds(rounds, kept, folder / 'rounds.png')}")
     seconds = time.perf_counter() - start
     progress(

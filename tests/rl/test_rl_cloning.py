@@ -242,10 +242,11 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     assert kept == scores.index(max(scores))
     assert f"hands on round {kept}'s policy" in "\n".join(lines)
     assert (tmp_path / "run" / "cloning" / "rounds.png").stat().st_size > 10_000
-    from predyn.rl.train import policy_check
+    from predyn.rl.evaluate import training_check
+    from predyn.rl.train import policy_meta
 
     written, _ = load_policy(again.policy)
-    check = policy_check(config(2, **best), [scenario_from_reference(training_reference, "0")])
+    check = training_check(policy_meta(config(2, **best)), 1)
     assert check.run(written.policy) == rounds[kept]["check"]
     check.close()
     # Starting over (--fresh) plays every round again, and keeps what it plays.
