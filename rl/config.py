@@ -388,13 +388,11 @@ def _check(config: TrainConfig) -> TrainConfig:
             f"bc.check_noisy_starts: {bc.check_noisy_starts} is not allowed; use a whole "
             "number >= 0"
         )
-    if bc.keep not in ("last", "best"):
-        raise InvalidTrainConfig(f"bc.keep: {bc.keep!r} is not allowed; use last or best")
     if bc.keep == "best" and bc.check_noisy_starts is None:
         raise InvalidTrainConfig(
             "bc.keep: best picks the round whose check completes most; set bc.check_noisy_starts"
         )
-    if (bc.check_noisy_starts is not None or bc.keep == "best") and not config.references:
+    if bc.check_noisy_starts is not None and not config.references:
         raise InvalidTrainConfig(
             "bc.check_noisy_starts: the check plays the training references; give references"
         )
