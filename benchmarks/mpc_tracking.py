@@ -2,16 +2,16 @@
 
 Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/mpc_tracking.py TASK REF_OR_DATASET
 [--noisy-starts 1] [--samples 32] [--horizon 20] [--sigma 0.05] [--joint-weight 0.5]
-[--threads 1] [--temperature T] [--aim-weight W] [--hold 1.5] [--out FILE.json]``. For each
-reference, episodes at the task's training frequency with the episodes of training (the task,
-then a ``--hold`` of 1.5 s): from
-its first frame and ``--noisy-starts`` more with the environments' start noise (seeds 1..N),
-each played twice: with the reference's own actions
-(:func:`predyn.rl.scenarios.reference_actions`) and with :class:`predyn.rl.mpc.SamplingMPC`
-correcting them. Each line gives the steps of the episode, how it ended (as ``predyn eval``
-says it), the mean joint tracking error, the aim error at the task's duration (aiming tasks,
-as ``predyn eval`` measures it, and with the eye as the environment and the MPC's aim weight
-do) and, for the MPC, the seconds of planning per control step.
+[--margin 0.3] [--clearance-weight 0] [--threads 1] [--temperature T] [--aim-weight W]
+[--hold 1.5] [--out FILE.json]``. For each reference, episodes at the task's training
+frequency with the episodes of training (the task, then a ``--hold`` of 1.5 s): from its first
+frame and ``--noisy-starts`` more with the environments' start noise (seeds 1..N), each played
+twice: with the reference's own actions (:func:`predyn.rl.scenarios.reference_actions`) and
+with :class:`predyn.rl.mpc.SamplingMPC` correcting them. Each line gives the steps of the
+episode, how it ended (as ``predyn eval`` says it), the mean joint tracking error, the aim
+error at the task's duration (aiming tasks, as ``predyn eval`` measures it, and with the eye as
+the environment and the MPC's aim weight do) and, for the MPC, the seconds of planning per
+control step.
 """
 
 from __future__ import annotations
@@ -93,6 +93,8 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=MPCConfig.horizon)
     parser.add_argument("--sigma", type=float, default=MPCConfig.sigma_rad)
     parser.add_argument("--joint-weight", type=float, default=MPCConfig.joint_weight)
+    parser.add_argument("--margin", type=float, default=MPCConfig.margin_m, help="margin_m, m")
+    parser.add_argument("--clearance-weight", type=float, default=MPCConfig.clearance_weight)
     parser.add_argument("--threads", type=int, default=MPCConfig.threads)
     parser.add_argument("--temperature", type=float, help="play the samples' weighted mean")
     parser.add_argument("--aim-weight", type=float, default=MPCConfig.aim_weight)
@@ -104,6 +106,8 @@ def main() -> None:
         horizon=args.horizon,
         sigma_rad=args.sigma,
         joint_weight=args.joint_weight,
+        margin_m=args.margin,
+        clearance_weight=args.clearance_weight,
         threads=args.threads,
         temperature=args.temperature,
         aim_weight=args.aim_weight,

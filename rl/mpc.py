@@ -9,8 +9,9 @@ between knots every ``knot_steps`` steps; the first sequence is the nominal, the
 best shifted by one step), rolls each out from the environment's exact physics state with
 :func:`mujoco.rollout.rollout` (the simulator is its own model), scores each by how far the
 root, the end-effector sites and the joint angles get from the reference (and, with an
-``aim_weight``, how far the sight line is off the target from the task's end on), and plays
-the first step of the best (or, with a ``temperature``, of the samples' mean weighted by
+``aim_weight``, how far the sight line is off the target from the task's end on; with a
+``clearance_weight``, how far the bodies that may not touch the ground come down to it), and
+plays the first step of the best (or, with a ``temperature``, of the samples' mean weighted by
 their costs, as MPPI does).
 
 It is an expert, not a policy: it needs the reference and, on the kneel with 32-64 samples,
@@ -64,6 +65,14 @@ class MPCConfig:
     """Weight of the aim error (:attr:`PredynEnv.aim_error_rad`, at the episode's target), per
     rad^2 and control step, at the steps from the task's duration on (the aim and the hold) on
     aiming tasks. 0: the cost tracks the reference only, as the solver's aim is in it."""
+    clearance_weight: float = 0.0
+    """Weight of the forbidden bodies' approach to the ground, per m^2 and control step: the
+    square of how far a collision shape outside the task's areas' bodies (those the
+    environment ends an episode for, off the areas) comes lower than the smaller of
+    ``clearance_m`` and its height in the reference at that step. 0: no such term."""
+    clearance_m: float = 0.03
+    """Height above the ground, m, below which the clearance term counts a shape's approach
+    (where the reference itself keeps it higher)."""
     temperature: float | None = None
     """``None``: play the best sample (predictive sampling). A value: play the samples' mean
     weighted by ``exp(-(cost - least) / (temperature * (median - least)))`` (MPPI, the
@@ -84,8 +93,10 @@ class MPCConfig:
         for name, value in whole.items():
             if value < 1:
                 raise ValueError(f"{name}: {value} is not allowed; use a whole number >= 1")
-        if self.aim_weight < 0.0:
-            raise ValueError(f"aim_weight: {self.aim_weight} is not allowed; use a value >= 0")
+        for name in ("aim_weight", "clearance_weight", "clearance_m"):
+            if getattr(self, name) < 0.0:
+                value = getattr(self, name)
+                raise ValueError(f"{name}: {value} is not allowed; use a value >= 0")
         if self.sigma_rad < 0.0 or self.max_correction_rad < 0.0:
             raise ValueError("sigma_rad, max_correction_rad: use values >= 0 rad")
         if self.temperature is not None and not self.temperature > 0.0:
@@ -108,6 +119,19 @@ class SamplingMPC:
         self._rollout_data = [mujoco.MjData(env.model) for _ in range(self.config.threads)]
         self._kinematics = mujoco.MjData(env.model)
         self._ref_qpos, self._ref_ee = env.reference_track()
+        m = env.model
+        collides = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
+        self._watched = np.flatnonzero(collides & ~env.allowed_geom)
+        """Collision shapes that may touch the ground only on a task's area."""
+        self._ref_floor = np.zeros((len(self._ref_qpos), len(self._watched)))
+        """The clearance term's floor per reference row and watched shape, m."""
+        if self.config.clearance_weight:
+            kin = self._kinematics
+            for row, qpos in enumerate(self._ref_qpos):
+                kin.qpos[:] = qpos
+                mujoco.mj_kinematics(m, kin)
+                heights = lowest_heights(m, kin, self._watched, env.ground_geom)
+                self._ref_floor[row] = np.minimum(heights, self.config.clearance_m)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -175,6 +199,10 @@ class SamplingMPC:
                     + c.joint_weight * float(q @ q)
                     + c.margin_weight * max(0.0, worst - c.margin_m) ** 2
                 )
+                if c.clearance_weight:
+                    heights = lowest_heights(m, kin, self._watched, env.ground_geom)
+                    below = np.maximum(self._ref_floor[row] - heights, 0.0)
+                    total[b] += c.clearance_weight * float(below @ below)
                 if aim and step + k + 1 >= aim_from:
                     x = kin.site_xpos
                     error = rewards.aim_error(*(x[i] for i in sights), env.target)
@@ -213,6 +241,40 @@ class SamplingMPC:
         """The knots of the same corrections one control step later (the last one held)."""
         c = self.config
         return _between(knots[None], (np.arange(self.knots) * c.knot_steps + 1) / c.knot_steps)[0]
+
+
+def lowest_heights(
+    model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_], ground: int
+) -> FloatArray:
+    """Height of each geom's lowest point above the ground plane ``ground``, m.
+
+    Negative: in it. From ``data``'s geom poses (:func:`mujoco.mj_kinematics`). Spheres,
+    capsules, cylinders, ellipsoids and boxes, exactly: the support of the shape in the
+    direction into the plane.
+    """
+    normal = data.geom_xmat[ground].reshape(3, 3)[:, 2]
+    centre = (data.geom_xpos[geoms] - data.geom_xpos[ground]) @ normal
+    # The plane's normal in each geom's frame: row i of R^T n is n's component on axis i.
+    n = np.einsum("gji,j->gi", data.geom_xmat[geoms].reshape(-1, 3, 3), normal)
+    size = model.geom_size[geoms]
+    kind = model.geom_type[geoms]
+    reach = np.full(len(geoms), np.nan)
+    t = mujoco.mjtGeom
+    sphere = kind == t.mjGEOM_SPHERE
+    reach[sphere] = size[sphere, 0]
+    capsule = kind == t.mjGEOM_CAPSULE
+    reach[capsule] = size[capsule, 0] + np.abs(n[capsule, 2]) * size[capsule, 1]
+    cylinder = kind == t.mjGEOM_CYLINDER
+    radial = np.sqrt(np.maximum(1.0 - n[cylinder, 2] ** 2, 0.0))
+    reach[cylinder] = size[cylinder, 0] * radial + np.abs(n[cylinder, 2]) * size[cylinder, 1]
+    ellipsoid = kind == t.mjGEOM_ELLIPSOID
+    reach[ellipsoid] = np.linalg.norm(n[ellipsoid] * size[ellipsoid], axis=1)
+    box = kind == t.mjGEOM_BOX
+    reach[box] = np.abs(n[box] * size[box]).sum(axis=1)
+    if np.isnan(reach).any():
+        names = sorted({t(int(k)).name for k in kind[np.isnan(reach)]})
+        raise ValueError(f"lowest_heights: geom types {names} are not supported")
+    return cast(FloatArray, centre - reach)
 
 
 def _between(knots: FloatArray, t: FloatArray) -> FloatArray:

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 
-from predyn.rl.mpc import MPCConfig, SamplingMPC
+from predyn.rl.mpc import MPCConfig, SamplingMPC, lowest_heights
 from predyn.rl.scenarios import Scenario, make_scenario_env, scenario_from_reference
 
 OPTIONS = {"control_frequency_hz": 25, "reset_noise_rad": 0.0}
@@ -95,6 +96,85 @@ def test_aim_cost_is_the_environments_aim_error_from_the_tasks_end(training_refe
         assert cost == pytest.approx(config.aim_weight * error**2, rel=1e-6)
 
 
+SHAPES = """
+<mujoco>
+  <worldbody>
+    <geom name="ground" type="plane" size="0 0 0.05" pos="0.1 -0.2 0.3" euler="12 -7 0"/>
+    <body><freejoint/><geom type="sphere" size="0.05"/></body>
+    <body><freejoint/><geom type="capsule" size="0.04 0.2"/></body>
+    <body><freejoint/><geom type="cylinder" size="0.06 0.15"/></body>
+    <body><freejoint/><geom type="ellipsoid" size="0.05 0.12 0.2"/></body>
+    <body><freejoint/><geom type="box" size="0.05 0.1 0.15"/></body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_lowest_heights_are_mujocos_distances_from_the_ground():
+    """Each shape's lowest point over a tilted plane, against MuJoCo's signed distance of the
+    pair, in random poses above it and into it."""
+    m = mujoco.MjModel.from_xml_string(SHAPES)
+    d = mujoco.MjData(m)
+    geoms = np.arange(1, m.ngeom)
+    rng = np.random.default_rng(4)
+    seen = []
+    for _ in range(50):
+        for body in range(m.nbody - 1):
+            q = rng.normal(size=4)
+            pose = [*rng.uniform(-0.1, 0.8, 3), *q / np.linalg.norm(q)]
+            d.qpos[7 * body : 7 * body + 7] = pose
+        mujoco.mj_kinematics(m, d)
+        heights = lowest_heights(m, d, geoms, 0)
+        exact = [mujoco.mj_geomDistance(m, d, 0, int(g), 10.0, None) for g in geoms]
+        np.testing.assert_allclose(heights, exact, rtol=0, atol=1e-6)
+        seen.append(heights)
+    assert np.min(seen) < 0.0 < np.max(seen)
+
+
+def test_clearance_cost_is_how_far_shapes_come_below_the_references(training_reference):
+    """With the clearance weight alone and a floor above every shape, a one-step cost is the
+    weight times the squared drops of the forbidden bodies' shapes below their heights in the
+    reference a step ahead, as MuJoCo measures both."""
+    slot = _slot(training_reference, noise=0.01)
+    slot.env.reset(seed=1)
+    u = slot.unwrapped
+    m = u.model
+    for _ in range(3):
+        slot.env.step(slot.actions[u.step_count])
+    config = MPCConfig(
+        samples=1,
+        horizon=1,
+        root_weight=0.0,
+        end_effector_weight=0.0,
+        joint_weight=0.0,
+        margin_weight=0.0,
+        clearance_weight=30.0,
+        clearance_m=5.0,
+    )
+    mpc = SamplingMPC(slot, config)
+    watched = [
+        g
+        for g in range(m.ngeom)
+        if not u.allowed_geom[g] and (m.geom_contype[g] or m.geom_conaffinity[g])
+    ]
+    assert len(watched) > 5
+    corrections = np.full((1, 1, m.nu), -0.1)
+    controls = mpc.controls(u.step_count, corrections)
+    cost = mpc.costs(u.step_count, mpc.predict(controls))[0]
+    slot.env.step(u.action_from_ctrl(controls[0, 0]))
+
+    def distances(data):
+        pairs = [(u.ground_geom, g) for g in watched]
+        return np.array([mujoco.mj_geomDistance(m, data, *pair, 10.0, None) for pair in pairs])
+
+    reference = mujoco.MjData(m)
+    reference.qpos[:] = u.reference_track()[0][u.step_count]
+    mujoco.mj_kinematics(m, reference)
+    drops = np.maximum(distances(reference) - distances(u.data), 0.0)
+    assert drops.max() > 1e-3
+    assert cost == pytest.approx(config.clearance_weight * float(drops @ drops), rel=1e-5)
+
+
 def test_without_perturbations_it_replays_the_reference_actions(training_reference):
     slot = _slot(training_reference)
     slot.env.reset(seed=0)
@@ -160,6 +240,7 @@ def test_with_a_temperature_the_weighted_mean_of_the_samples_is_played(training_
 def test_bad_options_are_refused(training_reference):
     options = ("samples", "horizon", "knot_steps", "threads")
     others = [{"sigma_rad": -0.1}, {"temperature": 0.0}, {"aim_weight": -1.0}]
+    others += [{"clearance_weight": -1.0}, {"clearance_m": -0.01}]
     for bad in [{name: 0} for name in options] + others:
         with pytest.raises(ValueError, match=next(iter(bad))):
             MPCConfig(**bad)
