@@ -150,8 +150,9 @@ class BCConfig:
     --noisy-starts N`` does, and report how many episodes complete. ``None``: no check."""
     keep: Literal["last", "best"] = "last"
     """The policy the cloning hands on (to PPO, or as the run's policy): the last round's, or
-    the round's whose check completed the most episodes (the lower mean joint error among
-    equals). The rounds go on from the last fit either way. ``best`` needs
+    the round's whose check completed the most episodes (among equals, the one whose episodes
+    went more steps in all, then the lower mean joint error: where none completes, the round
+    that went furthest). The rounds go on from the last fit either way. ``best`` needs
     ``check_noisy_starts``."""
 
 

@@ -30,7 +30,7 @@ import json
 import math
 import re
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -252,6 +252,15 @@ def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def check_score(checked: Mapping[str, Any]) -> tuple[int, int, float]:
+    """How ``bc.keep: best`` ranks a fit's check (the higher, the better).
+
+    Episodes completed, then steps gone in all (where none completes, the fit that goes
+    furthest), then the lower mean joint error.
+    """
+    return (int(checked["completed"]), int(sum(checked["steps"])), -checked["joint_error_deg"])
+
+
 def behaviour_cloning(
     model: PPO,
     config: TrainConfig,
@@ -297,7 +306,7 @@ def behaviour_cloning(
         from predyn.rl.evaluate import training_check  # evaluate imports this module
 
         check = training_check(policy_meta(config), bc.check_noisy_starts)
-    best: tuple[tuple[int, float], int, dict[str, torch.Tensor]] | None = None
+    best: tuple[tuple[int, int, float], int, dict[str, torch.Tensor]] | None = None
     for r in range(bc.rounds + 1):
         round_start = time.perf_counter()
         stamp = _cloning_stamp(config, r)
@@ -354,7 +363,7 @@ def behaviour_cloning(
                 f"{checked['joint_error_deg']:.2f} deg, aim error at the task's end "
                 f"{checked['aim_error_deg']:.2f} deg (first frames)"
             )
-            score = (checked["completed"], -checked["joint_error_deg"])
+            score = check_score(checked)
             if best is None or score > best[0]:
                 state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
                 best = (score, r, state)

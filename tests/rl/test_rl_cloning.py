@@ -119,6 +119,24 @@ def test_bad_cloning_options_are_refused():
     assert config.bc.mpc.temperature is None and config.bc.mpc.samples == 32
 
 
+def test_the_best_fit_completes_most_then_goes_furthest_then_tracks_closest():
+    from predyn.rl.train import check_score
+
+    def checked(completed, steps, error):
+        return {"completed": completed, "steps": steps, "joint_error_deg": error}
+
+    ranked = [
+        checked(0, [40, 44], 1.0),  # nothing completes, short episodes, tracked closely
+        checked(0, [120, 150], 4.0),  # nothing completes, further
+        checked(1, [175, 60], 3.0),
+        checked(1, [175, 90], 3.5),
+        checked(2, [175, 175], 2.5),
+        checked(2, [175, 175], 2.0),
+    ]
+    scores = [check_score(c) for c in ranked]
+    assert scores == sorted(scores) and len(set(scores)) == len(scores)
+
+
 def test_a_cosine_fit_does_not_end_on_its_last_minibatches(training_reference):
     """The cosine schedule falls from the step size to 0 along half a cosine. Two fits from the
     same policy on the same pairs, in other minibatch orders, end nearer each other with it than
@@ -237,7 +255,9 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     assert rounds[1]["final_mse"] == pytest.approx(second["final_mse"], rel=1e-6)
     assert rounds[2]["pairs"] > second["pairs"]
     # The policy written is the best checked round's: its check again gives that round's.
-    scores = [(r["check"]["completed"], -r["check"]["joint_error_deg"]) for r in rounds]
+    from predyn.rl.train import check_score
+
+    scores = [check_score(r["check"]) for r in rounds]
     kept = again.behaviour_cloning["kept_round"]
     assert kept == scores.index(max(scores))
     assert f"hands on round {kept}'s policy" in "\n".join(lines)
