@@ -21,6 +21,12 @@ def _slot(reference, noise=0.0):
     return make_scenario_env("aim", scenario_from_reference(reference), False, "first", **options)
 
 
+def _one_term(**weights):
+    """A one-sample, one-step MPC whose cost is the given term alone (tracking weights 0)."""
+    tracking = {"root_weight": 0.0, "end_effector_weight": 0.0, "joint_weight": 0.0}
+    return MPCConfig(samples=1, horizon=1, margin_weight=0.0, **tracking, **weights)
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_predictions_are_the_simulators_steps(training_reference, threads):
     """The rolled-out state after each control step is the environment's after that step."""
@@ -69,15 +75,7 @@ def test_aim_cost_is_the_environments_aim_error_from_the_tasks_end(training_refe
     slot = _slot(training_reference, noise=0.01)
     slot.env.reset(seed=1)
     u = slot.unwrapped
-    config = MPCConfig(
-        samples=1,
-        horizon=1,
-        root_weight=0.0,
-        end_effector_weight=0.0,
-        joint_weight=0.0,
-        margin_weight=0.0,
-        aim_weight=7.0,
-    )
+    config = _one_term(aim_weight=7.0)
     mpc = SamplingMPC(slot, config)
     corrections = np.full((1, 1, u.model.nu), 0.02)
     aim_from = round(u.task.duration_s / u.config.control_dt)
@@ -141,16 +139,7 @@ def test_clearance_cost_is_how_far_shapes_come_below_the_references(training_ref
     m = u.model
     for _ in range(3):
         slot.env.step(slot.actions[u.step_count])
-    config = MPCConfig(
-        samples=1,
-        horizon=1,
-        root_weight=0.0,
-        end_effector_weight=0.0,
-        joint_weight=0.0,
-        margin_weight=0.0,
-        clearance_weight=30.0,
-        clearance_m=5.0,
-    )
+    config = _one_term(clearance_weight=30.0, clearance_m=5.0)
     mpc = SamplingMPC(slot, config)
     watched = [
         g
