@@ -94,8 +94,8 @@ class MPCConfig:
             if value < 1:
                 raise ValueError(f"{name}: {value} is not allowed; use a whole number >= 1")
         for name in ("aim_weight", "clearance_weight", "clearance_m"):
-            if getattr(self, name) < 0.0:
-                value = getattr(self, name)
+            value = getattr(self, name)
+            if value < 0.0:
                 raise ValueError(f"{name}: {value} is not allowed; use a value >= 0")
         if self.sigma_rad < 0.0 or self.max_correction_rad < 0.0:
             raise ValueError("sigma_rad, max_correction_rad: use values >= 0 rad")
