@@ -125,8 +125,12 @@ class SamplingMPC:
         """Collision shapes that may touch the ground only on a task's area."""
         self._ref_floor = np.zeros((len(self._ref_qpos), len(self._watched)))
         """The clearance term's floor per reference row and watched shape, m."""
+        kin = self._kinematics
+        kin.qpos[:] = self._ref_qpos[0]
+        mujoco.mj_kinematics(m, kin)
+        self._ground = ground_plane(kin, env.ground_geom)
+        """The ground plane's origin and unit normal (a world geom's, fixed)."""
         if self.config.clearance_weight:
-            kin = self._kinematics
             for row, qpos in enumerate(self._ref_qpos):
                 kin.qpos[:] = qpos
                 mujoco.mj_kinematics(m, kin)
@@ -184,6 +188,9 @@ class SamplingMPC:
         aim = c.aim_weight if env.task.aim else 0.0
         sights = (env.eye_site, env.rear_site, env.front_site)
         total = np.zeros(states.shape[0])
+        watched = self._watched
+        if c.clearance_weight:  # the shapes' poses, scored together after the loop
+            poses = np.empty((*states.shape[:2], len(watched), 12))
         for b in range(states.shape[0]):
             for k in range(states.shape[1]):
                 kin.qpos[:] = states[b, k, 1 : 1 + m.nq]  # after the state's time
@@ -200,13 +207,20 @@ class SamplingMPC:
                     + c.margin_weight * max(0.0, worst - c.margin_m) ** 2
                 )
                 if c.clearance_weight:
-                    heights = lowest_heights(m, kin, self._watched, env.ground_geom)
-                    below = np.maximum(self._ref_floor[row] - heights, 0.0)
-                    total[b] += c.clearance_weight * float(below @ below)
+                    poses[b, k, :, :3] = kin.geom_xpos[watched]
+                    poses[b, k, :, 3:] = kin.geom_xmat[watched]
                 if aim and step + k + 1 >= aim_from:
                     x = kin.site_xpos
                     error = rewards.aim_error(*(x[i] for i in sights), env.target)
                     total[b] += aim * error**2
+        if c.clearance_weight:
+            heights = support_heights(
+                poses[..., :3], poses[..., 3:], m.geom_size[watched], m.geom_type[watched],
+                *self._ground,
+            )
+            rows = np.minimum(step + 1 + np.arange(states.shape[1]), last)
+            below = np.maximum(self._ref_floor[rows][None] - heights, 0.0)
+            total += c.clearance_weight * np.einsum("bkg,bkg->b", below, below)
         return total
 
     def act(self) -> NDArray[np.float32]:
@@ -243,36 +257,63 @@ class SamplingMPC:
         return _between(knots[None], (np.arange(self.knots) * c.knot_steps + 1) / c.knot_steps)[0]
 
 
+def ground_plane(data: mujoco.MjData, ground: int) -> tuple[FloatArray, FloatArray]:
+    """The origin and unit normal of the plane geom ``ground``, from ``data``'s geom poses."""
+    return data.geom_xpos[ground].copy(), data.geom_xmat[ground].reshape(3, 3)[:, 2].copy()
+
+
 def lowest_heights(
     model: mujoco.MjModel, data: mujoco.MjData, geoms: NDArray[np.int_], ground: int
 ) -> FloatArray:
     """Height of each geom's lowest point above the ground plane ``ground``, m.
 
-    Negative: in it. From ``data``'s geom poses (:func:`mujoco.mj_kinematics`). Spheres,
-    capsules, cylinders, ellipsoids and boxes, exactly: the support of the shape in the
-    direction into the plane.
+    Negative: in it. From ``data``'s geom poses (:func:`mujoco.mj_kinematics`); see
+    :func:`support_heights`.
     """
-    normal = data.geom_xmat[ground].reshape(3, 3)[:, 2]
-    centre = (data.geom_xpos[geoms] - data.geom_xpos[ground]) @ normal
-    # The plane's normal in each geom's frame: row i of R^T n is n's component on axis i.
-    n = np.einsum("gji,j->gi", data.geom_xmat[geoms].reshape(-1, 3, 3), normal)
-    size = model.geom_size[geoms]
-    kind = model.geom_type[geoms]
-    reach = np.full(len(geoms), np.nan)
+    return support_heights(
+        data.geom_xpos[geoms],
+        data.geom_xmat[geoms],
+        model.geom_size[geoms],
+        model.geom_type[geoms],
+        *ground_plane(data, ground),
+    )
+
+
+def support_heights(
+    xpos: FloatArray,
+    xmat: FloatArray,
+    size: FloatArray,
+    kind: NDArray[np.int_],
+    origin: FloatArray,
+    normal: FloatArray,
+) -> FloatArray:
+    """Heights ``(..., g)`` of the lowest points of ``g`` shapes over a plane, m.
+
+    ``xpos`` ``(..., g, 3)`` and ``xmat`` ``(..., g, 9)`` are the shapes' world poses (any
+    leading axes: samples, steps), ``size`` ``(g, 3)`` and ``kind`` ``(g,)`` their MuJoCo sizes
+    and types. Spheres, capsules, cylinders, ellipsoids and boxes, exactly: the support of the
+    shape in the direction into the plane.
+    """
+    centre = (xpos - origin) @ normal
+    # The plane's normal in each geom's frame: entry i of R^T n is n's component on axis i.
+    n = np.einsum("...ji,j->...i", xmat.reshape(*xmat.shape[:-1], 3, 3), normal)
+    reach = np.full(centre.shape, np.nan)
     t = mujoco.mjtGeom
     sphere = kind == t.mjGEOM_SPHERE
-    reach[sphere] = size[sphere, 0]
+    reach[..., sphere] = size[sphere, 0]
     capsule = kind == t.mjGEOM_CAPSULE
-    reach[capsule] = size[capsule, 0] + np.abs(n[capsule, 2]) * size[capsule, 1]
+    reach[..., capsule] = size[capsule, 0] + np.abs(n[..., capsule, 2]) * size[capsule, 1]
     cylinder = kind == t.mjGEOM_CYLINDER
-    radial = np.sqrt(np.maximum(1.0 - n[cylinder, 2] ** 2, 0.0))
-    reach[cylinder] = size[cylinder, 0] * radial + np.abs(n[cylinder, 2]) * size[cylinder, 1]
+    axial = np.abs(n[..., cylinder, 2])
+    radial = np.sqrt(np.maximum(1.0 - axial**2, 0.0))
+    reach[..., cylinder] = size[cylinder, 0] * radial + axial * size[cylinder, 1]
     ellipsoid = kind == t.mjGEOM_ELLIPSOID
-    reach[ellipsoid] = np.linalg.norm(n[ellipsoid] * size[ellipsoid], axis=1)
+    reach[..., ellipsoid] = np.linalg.norm(n[..., ellipsoid, :] * size[ellipsoid], axis=-1)
     box = kind == t.mjGEOM_BOX
-    reach[box] = np.abs(n[box] * size[box]).sum(axis=1)
-    if np.isnan(reach).any():
-        names = sorted({t(int(k)).name for k in kind[np.isnan(reach)]})
+    reach[..., box] = np.abs(n[..., box, :] * size[box]).sum(axis=-1)
+    unknown = ~(sphere | capsule | cylinder | ellipsoid | box)
+    if unknown.any():
+        names = sorted({t(int(k)).name for k in kind[unknown]})
         raise ValueError(f"lowest_heights: geom types {names} are not supported")
     return cast(FloatArray, centre - reach)
 
