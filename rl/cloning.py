@@ -195,7 +195,7 @@ def collect_pairs(
     return pairs
 
 
-def step_size(learning_rate: float, step: int, steps: int, schedule: str) -> float:
+def fit_step_size(learning_rate: float, step: int, steps: int, schedule: str) -> float:
     """Adam's step size at minibatch ``step`` of a fit of ``steps``.
 
     ``constant``: ``learning_rate``; ``cosine``: from it to 0 along half a cosine.
@@ -217,7 +217,7 @@ def fit_mean(
 ) -> float:
     """Fit the policy's mean action to ``labels`` by minibatch Adam; the last epoch's MSE.
 
-    ``schedule`` (:func:`step_size`): with ``cosine`` the last minibatches hardly move the
+    ``schedule`` (:func:`fit_step_size`): with ``cosine`` the last minibatches hardly move the
     policy, so the fit does not end on the noise of its last few steps.
     """
     policy.set_training_mode(True)
@@ -233,7 +233,7 @@ def fit_mean(
         total = 0.0
         for begin in range(0, len(x), batch_size):
             for group in optimizer.param_groups:
-                group["lr"] = step_size(learning_rate, step, steps, schedule)
+                group["lr"] = fit_step_size(learning_rate, step, steps, schedule)
             step += 1
             index = order[begin : begin + batch_size]
             distribution = cast(DiagGaussianDistribution, policy.get_distribution(x[index]))

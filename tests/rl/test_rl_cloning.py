@@ -143,12 +143,12 @@ def test_a_cosine_fit_does_not_end_on_its_last_minibatches(training_reference):
     at a constant step size: the end of a constant fit is the noise of its last steps."""
     from stable_baselines3 import PPO
 
-    from predyn.rl.cloning import fit_mean, step_size
+    from predyn.rl.cloning import fit_mean, fit_step_size
 
-    assert step_size(1e-3, 0, 100, "cosine") == 1e-3
-    assert step_size(1e-3, 50, 100, "cosine") == pytest.approx(5e-4)
-    assert step_size(1e-3, 100, 100, "cosine") == pytest.approx(0.0, abs=1e-18)
-    assert step_size(1e-3, 77, 100, "constant") == 1e-3
+    assert fit_step_size(1e-3, 0, 100, "cosine") == 1e-3
+    assert fit_step_size(1e-3, 50, 100, "cosine") == pytest.approx(5e-4)
+    assert fit_step_size(1e-3, 100, 100, "cosine") == pytest.approx(0.0, abs=1e-18)
+    assert fit_step_size(1e-3, 77, 100, "constant") == 1e-3
     env = _env(training_reference)
     obs = np.asarray([env.reset(seed=s)[0] for s in range(128)])
     rng = np.random.default_rng(0)
