@@ -55,6 +55,10 @@ def test_named_configs_load_and_override_defaults():
         load_train_config("kneel_mpc")
     prone = load_train_config("prone")
     assert prone.references == () and len(prone.avatars) == 4
+    prone_mpc = load_train_config("prone_mpc", {"references": ["somewhere"]})
+    mpc = prone_mpc.bc.mpc
+    assert (prone_mpc.bc.rounds, prone_mpc.bc.keep, prone_mpc.hold_s) == (7, "best", 0.5)
+    assert (mpc.margin_m, mpc.clearance_weight, mpc.aim_weight) == (0.15, 3000.0, 0.0)
     assert nest({"ppo.n_steps": 8, "bc": {"episodes": 2}}) == {
         "ppo": {"n_steps": 8},
         "bc": {"episodes": 2},
