@@ -6,7 +6,8 @@
 # policy is fitted to all pairs after each round, and each fit is played alone on the 9
 # training references from the first frame and 2 noisy starts. The best of the five fits is
 # kept: about 31 minutes on one core, no PPO step. On the 9 cold-solved kneel references it
-# completes 26 of those 27 episodes, joint error 2.2 deg, aim error 5.5 deg.
+# completes 26 of those 27 episodes, joint error 2.2 deg, aim error 5.5 deg. The shipped kneel
+# policy is this clone fine-tuned by PPO at a small noise (README, "Kneel policy").
 task: kneel
 control_frequency_hz: 50
 include_unconverged: true
