@@ -237,17 +237,35 @@ NOT_IN_ROUNDS = ("rounds", "check_noisy_starts", "keep")
 which fit is handed on (the rounds go on from the last fit whatever is kept)."""
 
 
+ADDED_TO_ROUNDS: Mapping[str, Any] = {
+    "bc.schedule": "constant",
+    "bc.mpc.clearance_weight": 0.0,
+    "bc.mpc.clearance_m": 0.03,
+}
+"""Options the rounds depend on that were added after rounds had been written, each with the
+value at which the cloning does what it did before the option existed. At that value an option
+stays out of a round's stamp, so rounds written before it are read back; a new option goes
+here with its old behaviour's value (``test_rl_train`` holds a stamp written before these)."""
+
+
 def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     """What a cloning round's pairs depend on: the run's options and the round's index.
 
     Not the run's length, the number of rounds after this one, nor the PPO options that
     cloning does not use (all but the network's layers, activation and initial action): a
     rerun with more rounds, or with other PPO settings after the cloning, reads the rounds it
-    has and plays the new ones.
+    has and plays the new ones. Nor an option of :data:`ADDED_TO_ROUNDS` at its old value.
     """
     options = {k: v for k, v in to_dict(config).items() if k not in RESUMABLE_CHANGES}
     options["bc"] = {k: v for k, v in options["bc"].items() if k not in NOT_IN_ROUNDS}
     options["ppo"] = {k: options["ppo"][k] for k in CLONED_NETWORK}
+    for dotted, old in ADDED_TO_ROUNDS.items():
+        *parents, key = dotted.split(".")
+        section = options
+        for name in parents:
+            section = section[name]
+        if section[key] == old:
+            del section[key]
     text = json.dumps({"round": round_index, "options": options}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 

@@ -91,6 +91,31 @@ def test_pairs_are_read_back_only_with_their_stamp(tmp_path):
     assert Pairs.load(path, "other") is None
 
 
+# The stamp of round 0 of `predyn train kneel --config kneel_mpc --references
+# results/kneel_level`, as written before bc.schedule and bc.mpc.clearance_* existed.
+KNEEL_MPC_ROUND_0 = "3528d41fe7d9a4463cfdac0e20526d11f91a3b018c705da68b78c54f1d47eab8"
+
+
+def test_options_added_later_leave_earlier_rounds_readable():
+    from predyn.rl.train import ADDED_TO_ROUNDS, _cloning_stamp
+
+    options = {"references": ["results/kneel_level"]}
+    config = load_train_config("kneel_mpc", options)
+    assert _cloning_stamp(config, 0) == KNEEL_MPC_ROUND_0
+    # Rounds, checks, what is kept and the run's length do not enter the stamp either.
+    later = {"bc.rounds": 9, "bc.check_noisy_starts": 3, "bc.keep": "last", "total_timesteps": 5}
+    assert _cloning_stamp(load_train_config("kneel_mpc", {**options, **later}), 0) == (
+        KNEEL_MPC_ROUND_0
+    )
+    assert _cloning_stamp(config, 1) != KNEEL_MPC_ROUND_0
+    # Away from its old value, each added option makes rounds of their own.
+    away = {"bc.schedule": "cosine", "bc.mpc.clearance_weight": 1.0, "bc.mpc.clearance_m": 0.05}
+    assert away.keys() == ADDED_TO_ROUNDS.keys()
+    for key, value in away.items():
+        other = load_train_config("kneel_mpc", {**options, key: value})
+        assert _cloning_stamp(other, 0) != KNEEL_MPC_ROUND_0, key
+
+
 def test_bad_cloning_options_are_refused():
     references = {"references": ["somewhere.npz"]}
     with pytest.raises(InvalidTrainConfig, match="bc.rounds: DAgger needs an expert"):
