@@ -10,6 +10,9 @@ figure                      meaning
 ==========================  ===============================================================
 aim_error_deg               angle between the sight line (rear to front sight) and the line
                             from the rear sight to the target at ``t = T``, deg (aiming tasks)
+aim_hold_deg                the largest such angle from ``t = T`` to the motion's end (the
+                            policy's hold; the solver's motion ends at ``T``), deg: how far
+                            the rifle strays while holding the aim
 effort                      dynamic effort ``int_0^T sum_j tau_j^2 dt``, N^2 m^2 s (policy:
                             the environment's torques after the NCM re-partition)
 discomfort                  ``int_0^T`` joint discomfort (eq. 5.11.1, k = 5, scale 1) ``dt``
@@ -91,6 +94,7 @@ FloatArray = NDArray[np.float64]
 
 FIGURES = (
     "aim_error_deg",
+    "aim_hold_deg",
     "effort",
     "discomfort",
     "min_ncm_margin_m",
@@ -185,6 +189,7 @@ def motion_figures(
         [rewards.joint_discomfort(row[7:], env.joint_lower, env.joint_upper) for row in q]
     )
     aim = end_aim_deg(env, motion, target, duration_s)
+    hold = hold_aim_deg(env, motion, target, duration_s)
     margin = math.inf
     for k in range(len(motion.times)):
         if not motion.active[k].any():
@@ -199,6 +204,7 @@ def motion_figures(
             margin = min(margin, ncm_constraint(areas[i], wrench).signed_distance)
     return {
         "aim_error_deg": aim,
+        "aim_hold_deg": hold,
         "effort": effort,
         "discomfort": float(np.trapezoid(discomfort, t)) if len(t) > 1 else 0.0,
         "min_ncm_margin_m": margin if math.isfinite(margin) else -math.inf,
@@ -214,6 +220,23 @@ def end_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: 
     data.qpos[:] = motion.qpos[int(np.argmin(np.abs(motion.times - duration_s)))]
     mujoco.mj_kinematics(env.model, data)
     return sight_error_deg(env.model, data, target)
+
+
+def hold_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float) -> float:
+    """The largest aim error from the frame nearest ``duration_s`` to the motion's end, deg.
+
+    NaN without an aim task; a motion that ends before ``duration_s``: its last frame's error.
+    """
+    if not env.task.aim:
+        return math.nan
+    data = mujoco.MjData(env.model)
+    first = int(np.argmin(np.abs(motion.times - duration_s)))
+    worst = 0.0
+    for q in motion.qpos[first:]:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(env.model, data)
+        worst = max(worst, sight_error_deg(env.model, data, target))
+    return worst
 
 
 def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
@@ -492,7 +515,7 @@ def _finite(value: float) -> float:
 
 
 def _plot_metrics(rows: list[dict[str, Any]], path: Path) -> Path:
-    fig, axes = plt.subplots(2, 4, figsize=(15, 7))
+    fig, axes = plt.subplots(3, 3, figsize=(13, 10))
     x = np.arange(len(rows))
     for ax, key in zip(axes.ravel(), FIGURES, strict=True):
         policy = [_finite(r["policy"][key]) for r in rows]

@@ -24,6 +24,8 @@ def test_eval_writes_every_figure_for_policy_and_solver(tmp_path, tiny_run, held
             assert figure in written["mean"][who], (who, figure)
     solver, policy = row["solver"], row["policy"]
     assert solver["aim_error_deg"] < 0.1 and solver["fell"] == 0 and solver["joint_error_deg"] == 0
+    assert solver["aim_hold_deg"] == pytest.approx(solver["aim_error_deg"])  # ends at T
+    assert policy["aim_hold_deg"] >= policy["aim_error_deg"]
     assert solver["infeasible_contact_share"] == 0 and solver["min_ncm_margin_m"] > 0
     assert solver["effort"] > 0 and solver["wall_seconds"] > 1
     assert policy["effort"] > 0 and 0 <= policy["infeasible_contact_share"] <= 1
@@ -196,3 +198,55 @@ def test_end_reason_names_the_point_that_lost_the_reference(training_reference):
     assert end_reason(env, {**lost, "forbidden_contact": True}) == "forbidden contact"
     assert end_reason(env, {**lost, "unstable": True}) == "physics unstable"
     assert end_reason(env, {}) == "completed"
+
+
+def test_the_hold_aim_is_the_largest_sight_error_from_the_task_end_on():
+    """Frames before the task's duration do not count; the angle is the sight line's off the
+    line from the rear sight to the target, recomputed here from the sites."""
+    import gymnasium as gym
+    import mujoco
+    import numpy as np
+
+    from predyn.rl.evaluate import Motion, motion_figures
+
+    env = gym.make("predyn/Aim-v0").unwrapped
+    env.reset(seed=0)
+    shoulder = env.model.jnt_qposadr[
+        mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_JOINT, "right_shoulder_flexion")
+    ]
+    qpos = np.tile(env.data.qpos, (4, 1))
+    qpos[0, shoulder] -= 0.3  # far off, before the task's end
+    qpos[2, shoulder] += 0.05
+    qpos[3, shoulder] += 0.02
+    data = mujoco.MjData(env.model)
+
+    def sites(q):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(env.model, data)
+        return data.site("rifle_rear_sight").xpos.copy(), data.site("rifle_front_sight").xpos.copy()
+
+    rear, front = sites(qpos[1])
+    target = rear + 10.0 * (front - rear) / np.linalg.norm(front - rear)  # on target at T
+
+    def angle(q):
+        r, f = sites(q)
+        a, b = f - r, target - r
+        return np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+    n = len(env.area_names)
+
+    def motion(rows):
+        k = len(rows)
+        times = np.array([0.9, 1.0, 1.1, 1.2])[rows]
+        none = np.zeros((k, n), dtype=bool)
+        return Motion(times, qpos[rows], np.zeros((k, 49)), np.zeros((k, n, 6)), none, ~none[:, 0])
+
+    figures = motion_figures(env, motion([0, 1, 2, 3]), target, 1.0)
+    assert figures["aim_error_deg"] < 1e-5
+    assert angle(qpos[2]) > angle(qpos[3]) > 1.0 and angle(qpos[0]) > 5 * angle(qpos[2])
+    assert figures["aim_hold_deg"] == pytest.approx(angle(qpos[2]), rel=1e-6)
+    # A motion cut short before the task's end: its last frame, as the aim error.
+    cut = motion_figures(env, motion([0]), target, 1.0)
+    assert cut["aim_hold_deg"] == pytest.approx(cut["aim_error_deg"]) == pytest.approx(
+        angle(qpos[0]), rel=1e-6
+    )
