@@ -49,7 +49,8 @@ is what the policy stands in for. Each target's ``residual_base`` in ``eval.json
 
 ``evaluate`` writes ``eval.json`` (per target and means, for both, the goals checked and
 whether the references are the policy's training ones or held out),
-``metrics.png`` (every figure per target, policy against solver), ``joints.png`` (a few joint
+``metrics.png`` (every figure per target, policy against solver), ``aim.png`` (aiming tasks:
+the sight line's error over time, policy and solver, for every target), ``joints.png`` (a few joint
 angles of the first target, policy and reference) and ``side_by_side.rrd`` (rerun: the policy's
 motion, with its contact forces, next to the reference's, offset 1.5 m to the left).
 """
@@ -212,14 +213,23 @@ def motion_figures(
     }
 
 
+def sight_errors_deg(env: PredynEnv, qpos: FloatArray, target: FloatArray) -> FloatArray:
+    """:func:`sight_error_deg` at every row of ``qpos`` ``(frames, nq)``, deg."""
+    data = mujoco.MjData(env.model)
+    out = np.empty(len(qpos))
+    for k, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(env.model, data)
+        out[k] = sight_error_deg(env.model, data, target)
+    return out
+
+
 def end_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float) -> float:
     """The aim error at the motion's frame nearest ``duration_s``, deg (NaN: no aim task)."""
     if not env.task.aim:
         return math.nan
-    data = mujoco.MjData(env.model)
-    data.qpos[:] = motion.qpos[int(np.argmin(np.abs(motion.times - duration_s)))]
-    mujoco.mj_kinematics(env.model, data)
-    return sight_error_deg(env.model, data, target)
+    k = int(np.argmin(np.abs(motion.times - duration_s)))
+    return float(sight_errors_deg(env, motion.qpos[k : k + 1], target)[0])
 
 
 def hold_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float) -> float:
@@ -229,14 +239,8 @@ def hold_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s:
     """
     if not env.task.aim:
         return math.nan
-    data = mujoco.MjData(env.model)
     first = int(np.argmin(np.abs(motion.times - duration_s)))
-    worst = 0.0
-    for q in motion.qpos[first:]:
-        data.qpos[:] = q
-        mujoco.mj_kinematics(env.model, data)
-        worst = max(worst, sight_error_deg(env.model, data, target))
-    return worst
+    return float(np.max(sight_errors_deg(env, motion.qpos[first:], target)))
 
 
 def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
@@ -534,6 +538,47 @@ def _plot_metrics(rows: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
+@dataclass
+class AimTrace:
+    """The sight line's error over time of one target's policy motion and solver motion."""
+
+    id: str
+    times: FloatArray
+    policy_deg: FloatArray
+    solver_times: FloatArray
+    solver_deg: FloatArray
+
+
+def aim_trace(
+    env: PredynEnv, sample_id: str, motion: Motion, solved: Motion, target: FloatArray
+) -> AimTrace:
+    """The :class:`AimTrace` of a target: :func:`sight_errors_deg` at every frame of both."""
+    return AimTrace(
+        sample_id,
+        motion.times,
+        sight_errors_deg(env, motion.qpos, target),
+        solved.times,
+        sight_errors_deg(env, solved.qpos, target),
+    )
+
+
+def _plot_aim(traces: Sequence[AimTrace], duration_s: float, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for trace in traces:
+        line = ax.plot(trace.times, trace.policy_deg, label=trace.id)
+        ax.plot(trace.solver_times, trace.solver_deg, "--", color=line[0].get_color())
+    ax.axvline(duration_s, color="0.5", lw=0.8)
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_ylim(bottom=0.0)
+    ax.set(xlabel="time (s)", ylabel="sight line off the target (deg)")
+    ax.set_title("aim error: policy (solid), solver (dashed); the task's end (grey)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def _plot_joints(episode: Episode, table: ReferenceTable, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(9, 5))
     for name in PLOTTED_JOINTS:
@@ -641,6 +686,7 @@ def evaluate(
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     first: tuple[PredynEnv, Episode, ReferenceTable] | None = None
+    aims: list[AimTrace] = []
     for sample in samples:
         reference = load_reference(sample.reference)
         if reference.task != task:
@@ -662,9 +708,10 @@ def evaluate(
             "policy_seconds": episode.policy_seconds,
         }
         solver_effort = reference.solver.get("effort")
+        solved = solver_motion(env, reference)
         solver_figures = motion_figures(
             env,
-            solver_motion(env, reference),
+            solved,
             target,
             duration,
             None if solver_effort is None else float(solver_effort),
@@ -704,6 +751,8 @@ def evaluate(
                 f"{noisy_starts} completed"
             )
         rows.append(row)
+        if env.task.aim:
+            aims.append(aim_trace(env, sample.id, episode.motion, solved, target))
         if first is None:
             first = (env, episode, table)
         else:
@@ -733,6 +782,8 @@ def evaluate(
     paths = {"eval": out / "eval.json", "metrics plot": _plot_metrics(rows, out / "metrics.png")}
     env, episode, table = cast(tuple[PredynEnv, Episode, ReferenceTable], first)
     paths["joints plot"] = _plot_joints(episode, table, out / "joints.png")
+    if aims:
+        paths["aim plot"] = _plot_aim(aims, env.task.duration_s, out / "aim.png")
     if record:
         paths["recording"] = record_side_by_side(env, episode, table, out / "side_by_side.rrd")
     result["files"] = {k: str(v) for k, v in paths.items()}

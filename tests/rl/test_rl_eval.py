@@ -42,7 +42,7 @@ def test_eval_writes_every_figure_for_policy_and_solver(tmp_path, tiny_run, held
     assert row["end"] in ("completed", "forbidden contact", "physics unstable") or row[
         "end"
     ].startswith("lost tracking: ")
-    for name in ("metrics.png", "joints.png"):
+    for name in ("metrics.png", "aim.png", "joints.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     assert (tmp_path / "side_by_side.rrd").stat().st_size > 10_000
     assert any(line.lstrip().startswith("mean") for line in lines)  # the table on screen
@@ -207,7 +207,7 @@ def test_the_hold_aim_is_the_largest_sight_error_from_the_task_end_on():
     import mujoco
     import numpy as np
 
-    from predyn.rl.evaluate import Motion, motion_figures
+    from predyn.rl.evaluate import Motion, aim_trace, motion_figures
 
     env = gym.make("predyn/Aim-v0").unwrapped
     env.reset(seed=0)
@@ -245,6 +245,10 @@ def test_the_hold_aim_is_the_largest_sight_error_from_the_task_end_on():
     assert figures["aim_error_deg"] < 1e-5
     assert angle(qpos[2]) > angle(qpos[3]) > 1.0 and angle(qpos[0]) > 5 * angle(qpos[2])
     assert figures["aim_hold_deg"] == pytest.approx(angle(qpos[2]), rel=1e-6)
+    # aim.png's trace: the same angle at every frame, the policy's and the solver's.
+    trace = aim_trace(env, "x", motion([0, 1, 2, 3]), motion([1]), target)
+    np.testing.assert_allclose(trace.policy_deg, [angle(q) for q in qpos], rtol=1e-6, atol=1e-5)
+    assert trace.solver_times.tolist() == [1.0] and trace.solver_deg[0] < 1e-5
     # A motion cut short before the task's end: its last frame, as the aim error.
     cut = motion_figures(env, motion([0]), target, 1.0)
     assert cut["aim_hold_deg"] == pytest.approx(cut["aim_error_deg"]) == pytest.approx(
