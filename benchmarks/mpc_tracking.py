@@ -10,8 +10,9 @@ twice: with the reference's own actions (:func:`predyn.rl.scenarios.reference_ac
 with :class:`predyn.rl.mpc.SamplingMPC` correcting them. Each line gives the steps of the
 episode, how it ended (as ``predyn eval`` says it), the mean joint tracking error, the aim
 error at the task's duration (aiming tasks, as ``predyn eval`` measures it, and with the eye as
-the environment and the MPC's aim weight do) and, for the MPC, the seconds of planning per
-control step.
+the environment and the MPC's aim weight do), the largest from then to the episode's end (as
+``predyn eval``'s ``aim_hold_deg``) and, for the MPC, the seconds of planning per control
+step.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def episode(
     errors: list[float] = []
     planning = 0.0
     aim_step = round(env.task.duration_s / env.config.control_dt)
-    aim_deg = eye_deg = math.nan
+    aim_deg = eye_deg = hold_deg = math.nan
     terminated = truncated = False
     info: dict[str, Any] = {}
     while not (terminated or truncated):
@@ -68,10 +69,12 @@ def episode(
             planning += time.perf_counter() - start
         _, _, terminated, truncated, info = slot.env.step(action)
         errors.append(float(info["joint_error_deg"]))
-        if env.step_count == aim_step and env.task.aim:
+        if env.step_count >= aim_step and env.task.aim:
             x = env.data.site_xpos
-            aim_deg = math.degrees(sight_error(x[env.rear_site], x[env.front_site], env.target))
-            eye_deg = math.degrees(env.aim_error_rad)
+            now = math.degrees(sight_error(x[env.rear_site], x[env.front_site], env.target))
+            hold_deg = now if math.isnan(hold_deg) else max(hold_deg, now)
+            if env.step_count == aim_step:
+                aim_deg, eye_deg = now, math.degrees(env.aim_error_rad)
     steps = len(errors)
     slot.env.close()
     return {
@@ -80,6 +83,7 @@ def episode(
         "joint_error_deg": float(np.mean(errors)),
         "aim_error_deg": aim_deg,
         "eye_aim_error_deg": eye_deg,
+        "aim_hold_deg": hold_deg,
         "planning_s_per_step": planning / steps if controller is not None else math.nan,
     }
 
@@ -128,8 +132,8 @@ def main() -> None:
                 print(
                     f"{name} {start}, {label}: {row['steps']} steps, {row['end']}, joint error "
                     f"{row['joint_error_deg']:.2f} deg, aim error at T "
-                    f"{row['aim_error_deg']:.2f} deg (with the eye {row['eye_aim_error_deg']:.2f})"
-                    f"{timing}",
+                    f"{row['aim_error_deg']:.2f} deg (with the eye {row['eye_aim_error_deg']:.2f}),"
+                    f" after T up to {row['aim_hold_deg']:.2f}{timing}",
                     flush=True,
                 )
     if args.out is not None:
