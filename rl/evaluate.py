@@ -49,10 +49,11 @@ is what the policy stands in for. Each target's ``residual_base`` in ``eval.json
 
 ``evaluate`` writes ``eval.json`` (per target and means, for both, the goals checked and
 whether the references are the policy's training ones or held out),
-``metrics.png`` (every figure per target, policy against solver), ``aim.png`` (aiming tasks:
-the sight line's error over time, policy and solver, for every target), ``joints.png`` (a few joint
-angles of the first target, policy and reference) and ``side_by_side.rrd`` (rerun: the policy's
-motion, with its contact forces, next to the reference's, offset 1.5 m to the left).
+``metrics.png`` (every figure per target, policy against solver), ``aim.png`` (aiming
+tasks: the sight line's error over time, policy and solver, for every target),
+``joints.png`` (a few joint angles of the first target, policy and reference) and
+``side_by_side.rrd`` (rerun: the policy's motion, with its contact forces, next to the
+reference's, offset 1.5 m to the left).
 """
 
 from __future__ import annotations
@@ -114,6 +115,8 @@ GOALS = {
 }
 """Goals of the policies: joint error and falls on training references, aim error, effort
 relative to the solver and speed-up per motion on held-out targets."""
+AIM_PLOT_LEGEND_MAX = 12
+"""Targets up to which ``aim.png`` names each line in a legend (more would hide the lines)."""
 SIDE_OFFSET_M = 1.5
 """The reference is drawn this far to the left (+y) of the policy in the recording, m."""
 PLOTTED_JOINTS = (
@@ -572,7 +575,8 @@ def _plot_aim(traces: Sequence[AimTrace], duration_s: float, path: Path) -> Path
     ax.set_ylim(bottom=0.0)
     ax.set(xlabel="time (s)", ylabel="sight line off the target (deg)")
     ax.set_title("aim error: policy (solid), solver (dashed); the task's end (grey)")
-    ax.legend(fontsize=7, ncol=2)
+    if len(traces) <= AIM_PLOT_LEGEND_MAX:
+        ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
