@@ -245,7 +245,7 @@ ADDED_TO_ROUNDS: Mapping[str, Any] = {
 """Options the rounds depend on that were added after rounds had been written, each with the
 value at which the cloning does what it did before the option existed. At that value an option
 stays out of a round's stamp, so rounds written before it are read back; a new option goes
-here with its old behaviour's value (``test_rl_train`` holds a stamp written before these)."""
+here with its old behaviour's value (``test_rl_cloning`` holds a stamp written before these)."""
 
 
 def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
