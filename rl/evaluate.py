@@ -192,8 +192,10 @@ def motion_figures(
     discomfort = np.array(
         [rewards.joint_discomfort(row[7:], env.joint_lower, env.joint_upper) for row in q]
     )
-    aim = end_aim_deg(env, motion, target, duration_s)
-    hold = hold_aim_deg(env, motion, target, duration_s)
+    aim = hold = math.nan
+    if env.task.aim:  # one pass over the frames from the task's end: the first, the largest
+        tail = sight_errors_deg(env, motion.qpos[_end_frame(motion, duration_s) :], target)
+        aim, hold = float(tail[0]), float(tail.max())
     margin = math.inf
     for k in range(len(motion.times)):
         if not motion.active[k].any():
@@ -227,23 +229,17 @@ def sight_errors_deg(env: PredynEnv, qpos: FloatArray, target: FloatArray) -> Fl
     return out
 
 
+def _end_frame(motion: Motion, duration_s: float) -> int:
+    """Index of the motion's frame nearest ``duration_s`` (its last, if it ends before)."""
+    return int(np.argmin(np.abs(motion.times - duration_s)))
+
+
 def end_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float) -> float:
     """The aim error at the motion's frame nearest ``duration_s``, deg (NaN: no aim task)."""
     if not env.task.aim:
         return math.nan
-    k = int(np.argmin(np.abs(motion.times - duration_s)))
+    k = _end_frame(motion, duration_s)
     return float(sight_errors_deg(env, motion.qpos[k : k + 1], target)[0])
-
-
-def hold_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float) -> float:
-    """The largest aim error from the frame nearest ``duration_s`` to the motion's end, deg.
-
-    NaN without an aim task; a motion that ends before ``duration_s``: its last frame's error.
-    """
-    if not env.task.aim:
-        return math.nan
-    first = int(np.argmin(np.abs(motion.times - duration_s)))
-    return float(np.max(sight_errors_deg(env, motion.qpos[first:], target)))
 
 
 def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
