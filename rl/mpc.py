@@ -190,7 +190,8 @@ class SamplingMPC:
         total = np.zeros(states.shape[0])
         watched = self._watched
         if c.clearance_weight:  # the shapes' poses, scored together after the loop
-            poses = np.empty((*states.shape[:2], len(watched), 12))
+            xpos = np.empty((*states.shape[:2], len(watched), 3))
+            xmat = np.empty((*states.shape[:2], len(watched), 9))
         for b in range(states.shape[0]):
             for k in range(states.shape[1]):
                 kin.qpos[:] = states[b, k, 1 : 1 + m.nq]  # after the state's time
@@ -207,16 +208,15 @@ class SamplingMPC:
                     + c.margin_weight * max(0.0, worst - c.margin_m) ** 2
                 )
                 if c.clearance_weight:
-                    poses[b, k, :, :3] = kin.geom_xpos[watched]
-                    poses[b, k, :, 3:] = kin.geom_xmat[watched]
+                    xpos[b, k] = kin.geom_xpos[watched]
+                    xmat[b, k] = kin.geom_xmat[watched]
                 if aim and step + k + 1 >= aim_from:
                     x = kin.site_xpos
                     error = rewards.aim_error(*(x[i] for i in sights), env.target)
                     total[b] += aim * error**2
         if c.clearance_weight:
             heights = support_heights(
-                poses[..., :3], poses[..., 3:], m.geom_size[watched], m.geom_type[watched],
-                *self._ground,
+                xpos, xmat, m.geom_size[watched], m.geom_type[watched], *self._ground
             )
             rows = np.minimum(step + 1 + np.arange(states.shape[1]), last)
             below = np.maximum(self._ref_floor[rows][None] - heights, 0.0)
