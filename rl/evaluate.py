@@ -48,7 +48,8 @@ one the nearest training target's (:func:`residual_base`), never the held-out so
 is what the policy stands in for. Each target's ``residual_base`` in ``eval.json`` names it.
 
 ``evaluate`` writes ``eval.json`` (per target and means, for both, the goals checked and
-whether the references are the policy's training ones or held out),
+whether the references are the policy's training ones or held out; a goal for the other kind
+has ``applies: false`` and is not judged on screen),
 ``metrics.png`` (every figure per target, policy against solver), ``aim.png`` (aiming
 tasks: the sight line's error over time, policy and solver, for every target),
 ``joints.png`` (a few joint angles of the first target, policy and reference) and
@@ -452,7 +453,13 @@ def _goals(
     policy: dict[str, float],
     rows: Sequence[dict[str, Any]],
     noisy_completed: float | None = None,
+    kind: str = "unknown",
 ) -> dict[str, Any]:
+    """The goals' values and whether each is met.
+
+    A goal ``applies`` where ``kind`` (the references' kind, as ``references_are``) is the one
+    it is for, or is unknown or mixed.
+    """
     effort_ratio, speedup = _completed_ratios(rows)
     goals = {
         "aim_error_deg": {
@@ -493,6 +500,8 @@ def _goals(
             "goal": f">= {GOALS['training_no_fall_share']}",
             "met": bool(noisy_completed >= GOALS["training_no_fall_share"]),
         }
+    for goal in goals.values():
+        goal["applies"] = kind not in ("training", "held-out") or goal["for"] == kind
     return goals
 
 
@@ -771,7 +780,7 @@ def evaluate(
         "references_are": kind,
         "targets": rows,
         "mean": means,
-        "goals": _goals(means["policy"], rows, noisy_completed),
+        "goals": _goals(means["policy"], rows, noisy_completed, kind),
     }
     if noisy_starts:
         result["noisy_starts"] = {
@@ -792,9 +801,12 @@ def evaluate(
         progress(line)
     progress(f"these are {kind} references (the policy's .json lists its training references)")
     for name, goal in result["goals"].items():
+        verdict = "met" if goal["met"] else "not met"
+        if not goal["applies"]:
+            verdict = f"not judged on these {kind} references"
         progress(
             f"goal {name}: {goal['value']:.4g} ({goal['goal']} on {goal['for']} references): "
-            + ("met" if goal["met"] else "not met")
+            + verdict
         )
     for label, path in paths.items():
         progress(f"  {label:<14} {path}")

@@ -47,6 +47,12 @@ def test_eval_writes_every_figure_for_policy_and_solver(tmp_path, tiny_run, held
     assert (tmp_path / "side_by_side.rrd").stat().st_size > 10_000
     assert any(line.lstrip().startswith("mean") for line in lines)  # the table on screen
     assert any("goal speedup" in line for line in lines)
+    # the training goals are not judged on held-out references, on screen or in eval.json
+    applies = {name: goal["applies"] for name, goal in written["goals"].items()}
+    assert applies == {name: written["goals"][name]["for"] == "held-out" for name in applies}
+    assert not applies["joint_error_deg"] and applies["speedup"]
+    judged = [line for line in lines if line.startswith("goal joint_error_deg")]
+    assert judged and judged[0].endswith("not judged on these held-out references")
 
 
 @pytest.mark.slow
@@ -101,6 +107,8 @@ def test_noisy_starts_count_their_episodes_and_perturb_the_start(
     }
     goal = result["goals"]["no_fall_share_noisy"]
     assert goal["value"] == noisy["completed"] / 3 and goal["met"] == (goal["value"] >= 0.95)
+    assert result["references_are"] == "training"
+    assert goal["applies"] and not result["goals"]["speedup"]["applies"]
     assert json.loads((tmp_path / "eval.json").read_text())["targets"][0]["noisy"] == noisy
     assert any("with start noise 0.05 rad" in line for line in lines)
     # The noisy episodes start off the reference's first frame, within the noise, each its own.
