@@ -37,9 +37,17 @@ from predyn.rl.scenarios import make_scenario_env, scenario_from_reference
 
 
 def episode(
-    task: str, reference: str, seed: int, mpc: MPCConfig | None, hold_s: float = 1.5
+    task: str,
+    reference: str,
+    seed: int,
+    mpc: MPCConfig | None,
+    hold_s: float = 1.5,
+    pd_saturation_rad: float = EnvConfig.pd_saturation_rad,
 ) -> dict[str, Any]:
-    """One episode from the first frame (``seed`` 0) or a noisy start, open loop or MPC."""
+    """One episode from the first frame (``seed`` 0) or a noisy start, open loop or MPC.
+
+    ``pd_saturation_rad``: the servos' stiffness (the environment's option), for both.
+    """
     frequency = load_train_config(task).control_frequency_hz
     slot = make_scenario_env(
         task,
@@ -49,6 +57,7 @@ def episode(
         control_frequency_hz=frequency,
         reset_noise_rad=EnvConfig.reset_noise_rad if seed else 0.0,
         hold_s=hold_s,
+        pd_saturation_rad=pd_saturation_rad,
     )
     assert slot.actions is not None
     env = slot.unwrapped
@@ -103,6 +112,12 @@ def main() -> None:
     parser.add_argument("--temperature", type=float, help="play the samples' weighted mean")
     parser.add_argument("--aim-weight", type=float, default=MPCConfig.aim_weight)
     parser.add_argument("--hold", type=float, default=1.5, help="hold after the task, s")
+    parser.add_argument(
+        "--pd-saturation",
+        type=float,
+        default=EnvConfig.pd_saturation_rad,
+        help="the servos' pd_saturation_rad (smaller is stiffer), rad",
+    )
     parser.add_argument("--out", type=Path, help="also write the episodes as JSON here")
     args = parser.parse_args()
     mpc = MPCConfig(
@@ -124,7 +139,9 @@ def main() -> None:
             start = "first frame" if seed == 0 else f"noisy start {seed}"
             for label, config in (("own actions", None), ("MPC", mpc)):
                 row = {"reference": name, "seed": seed, "controller": label}
-                row |= episode(args.task, reference, seed, config, args.hold)
+                row |= episode(
+                    args.task, reference, seed, config, args.hold, args.pd_saturation
+                )
                 rows.append(row)
                 timing = (
                     f", {row['planning_s_per_step']:.2f} s planning a step" if config else ""
