@@ -47,7 +47,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
@@ -225,6 +226,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         self._episode: list[dict[str, Any]] = []
         self._episode_index = 0
         self._last_contact: ContactStep | None = None
+        self._what_if_data: mujoco.MjData | None = None  # the physics of what_if, made on use
         # Areas on the ground by index, with their centre and heading as floats.
         self._fixed_areas: dict[int, tuple[ContactArea, tuple[float, ...]]] = {}
         # The active areas of the last step, and what is derived from them alone (the point
@@ -938,14 +940,9 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
     ) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """One control step: physics, contact re-partition and margins, reward, termination."""
         start = time.perf_counter()
-        m, d = self.model, self.data
-        d.ctrl[:] = self.ctrl_from_action(action)
+        d = self.data
         qvel_before = d.qvel.copy()
-        for _ in range(self.config.frame_skip):
-            mujoco.mj_step2(m, d)
-            mujoco.mj_step1(m, d)
-        self.time_s += self.config.control_dt
-        self.step_count += 1
+        self.advance(action)
         warnings = int(d.warning[self._bad_qacc].number)
         unstable = warnings > self._warnings
         contact_start = time.perf_counter()
@@ -992,6 +989,45 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             self.render()
         self.step_seconds += time.perf_counter() - start
         return obs, reward, terminated, False, info
+
+    def observation(self) -> FloatArray:
+        """The observation of the present state, as :meth:`step` and :meth:`reset` return it."""
+        return self._get_obs()
+
+    @contextmanager
+    def what_if(self) -> Iterator[None]:
+        """Run steps on a copy of the present state; leaving puts the environment back.
+
+        Inside, :attr:`data` is a copy of the physics (:func:`mujoco.mj_copyData`) and the
+        clock and step count run on from the present ones; :meth:`advance` steps them. On
+        leaving, the environment's own data, clock and step count are back as they were, so a
+        policy can be rolled out ahead (a prediction of what its next steps do) without touching
+        the episode. Only the physics and the clock run inside: no contact analysis, reward,
+        termination or recording.
+        """
+        saved = (self.data, self.time_s, self.step_count, self._phase_time, self._phase_now)
+        if self._what_if_data is None:
+            self._what_if_data = mujoco.MjData(self.model)
+        mujoco.mj_copyData(self._what_if_data, self.model, self.data)
+        self.data = self._what_if_data
+        try:
+            yield
+        finally:
+            self.data, self.time_s, self.step_count, self._phase_time, self._phase_now = saved
+
+    def advance(self, action: NDArray[np.float32]) -> None:
+        """The physics of one control step of ``action`` and the clock, nothing else.
+
+        The same physics as :meth:`step`; meant for :meth:`what_if` (outside it, the episode's
+        contact analysis, reward and termination would miss the step).
+        """
+        m, d = self.model, self.data
+        d.ctrl[:] = self.ctrl_from_action(action)
+        for _ in range(self.config.frame_skip):
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step1(m, d)
+        self.time_s += self.config.control_dt
+        self.step_count += 1
 
     def _empty_contact(self) -> ContactStep:
         n = len(self.area_names)
