@@ -198,12 +198,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from predyn.envs.env_config import InvalidEnvOption
+    from predyn.rl.aim_correction import AimCorrection
     from predyn.rl.config import InvalidTrainConfig
     from predyn.rl.dataset import InvalidDataset
     from predyn.rl.evaluate import InvalidEvaluation, evaluate
     from predyn.rl.train import load_policy
 
     try:
+        correction = None
+        given = {"lead_s": args.aim_lead, "iterations": args.aim_iterations}
+        given = {k: v for k, v in given.items() if v is not None}
+        if given and not args.aim_correction:
+            raise InvalidEvaluation("--aim-lead and --aim-iterations go with --aim-correction")
+        if args.aim_correction:
+            try:
+                correction = AimCorrection(**given)
+            except ValueError as err:
+                raise InvalidEvaluation(f"aim correction: {err}") from err
         _, meta = load_policy(args.policy)
         if meta.get("task") != args.task:
             raise InvalidEvaluation(
@@ -220,6 +231,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             progress=print,
             noisy_starts=args.noisy_starts,
             start_noise_rad=args.start_noise,
+            aim_correction=correction,
         )
     except (InvalidEvaluation, InvalidTrainConfig, InvalidDataset, InvalidEnvOption) as err:
         return _error("eval", err)
@@ -433,6 +445,25 @@ def add_subcommands(subparsers: Any) -> None:
         metavar="RAD",
         help="uniform joint-angle noise of the noisy starts, rad (default: the "
         "environments' reset noise, 0.01)",
+    )
+    p.add_argument(
+        "--aim-correction",
+        action="store_true",
+        help="aiming tasks: before the task's end, correct the aiming arm's servo targets so "
+        "that the sight line meets the target at the end, by predicting the policy's motion "
+        "on the simulator (Gauss-Newton; its time counts in the policy's wall time)",
+    )
+    p.add_argument(
+        "--aim-lead",
+        type=positive_float,
+        metavar="S",
+        help="how long before the task's end the aim correction starts, s (default 0.3)",
+    )
+    p.add_argument(
+        "--aim-iterations",
+        type=positive_int,
+        metavar="N",
+        help="Gauss-Newton iterations of the aim correction (default 3)",
     )
     p.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p.set_defaults(func=_cmd_eval)

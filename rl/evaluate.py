@@ -84,6 +84,8 @@ from predyn.envs.human.contact_areas import level_axis  # noqa: E402
 from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
 from predyn.envs.recording import record_motion  # noqa: E402
 from predyn.envs.reference import Reference, load_reference  # noqa: E402
+from predyn.envs.tasks import get_task  # noqa: E402
+from predyn.rl.aim_correction import AimCorrection, TerminalAim, deterministic_actor  # noqa: E402
 from predyn.rl.dataset import DatasetSample, InvalidDataset, reference_samples  # noqa: E402
 from predyn.rl.scenarios import (  # noqa: E402
     ReferenceTable,
@@ -300,7 +302,12 @@ def end_reason(env: PredynEnv, info: Mapping[str, Any]) -> str:
 def run_policy(
     model: Any, slot_env: Any, env: PredynEnv, table: ReferenceTable, seed: int = 0
 ) -> Episode:
-    """Run the policy deterministically for one episode and record what the figures need."""
+    """Run the policy deterministically for one episode and record what the figures need.
+
+    The actions are ``model.predict``'s (:func:`~predyn.rl.aim_correction.deterministic_actor`:
+    the same numbers, without its bookkeeping).
+    """
+    act = deterministic_actor(model)
     obs, _ = slot_env.reset(seed=seed)
     times, qpos, torques, wrenches, active, feasible, errors = [], [], [], [], [], [], []
     times.append(env.time_s)
@@ -314,7 +321,7 @@ def run_policy(
     start = time.perf_counter()
     while True:
         tick = time.perf_counter()
-        action, _ = model.predict(obs, deterministic=True)
+        action = act(obs)
         policy_seconds += time.perf_counter() - tick
         obs, _, terminated, truncated, info = slot_env.step(action)
         times.append(env.time_s)
@@ -375,11 +382,13 @@ def _policy_environment(
     start: str,
     base: DatasetSample | None,
     noise_rad: float = 0.0,
+    correction: tuple[AimCorrection, Any] | None = None,
 ) -> tuple[Any, PredynEnv]:
     """The policy's environment on ``sample``.
 
     ``base``: the reference whose actions a residual policy corrects there, if not the
-    sample's own (:func:`residual_base`).
+    sample's own (:func:`residual_base`). ``correction``: the options of a terminal aim
+    correction and the policy it predicts with (:class:`TerminalAim` outermost).
     """
     options = dict(meta.get("env_options", {}))
     options["reset_noise_rad"] = noise_rad
@@ -405,6 +414,13 @@ def _policy_environment(
         None if base is None else str(base.reference),
         **options,
     )
+    if correction is not None:
+        config, model = correction
+        try:
+            corrected = TerminalAim(slot.env, deterministic_actor(model), config)
+        except ValueError as err:
+            raise InvalidEvaluation(f"aim correction: {err}") from err
+        return corrected, slot.unwrapped
     return slot.env, slot.unwrapped
 
 
@@ -655,11 +671,14 @@ def evaluate(
     progress: Callable[[str], object] = print,
     noisy_starts: int = 0,
     start_noise_rad: float | None = None,
+    aim_correction: AimCorrection | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on every reference of ``references``; write and return eval.json.
 
     ``noisy_starts`` more episodes per target start with joint noise of ``start_noise_rad``
     (``None``: the environments' default ``reset_noise_rad``; see the module docstring).
+    ``aim_correction``: every episode runs with this terminal aim correction
+    (:class:`~predyn.rl.aim_correction.TerminalAim`; its time is in the policy's wall time).
 
     Raises:
         InvalidEvaluation: a bad option, no reference, or references of another task.
@@ -678,6 +697,9 @@ def evaluate(
         )
     model, meta = load_policy(policy)
     task = str(meta["task"])
+    correction = None if aim_correction is None else (aim_correction, model)
+    if correction is not None and not get_task(task).aim:
+        raise InvalidEvaluation(f"aim correction: task {task!r} has no aim")
     samples = list(reference_samples(references, include_unconverged))
     if not samples:
         raise InvalidEvaluation(
@@ -704,7 +726,7 @@ def evaluate(
                 f"is for {task!r}"
             )
         base = residual_base(meta, sample, trained)
-        slot_env, env = _policy_environment(task, sample, meta, start, base)
+        slot_env, env = _policy_environment(task, sample, meta, start, base, 0.0, correction)
         table = ReferenceTable(reference, env)
         target = np.asarray(sample.target, dtype=float)
         episode = run_policy(model, slot_env, env, table)
@@ -744,6 +766,8 @@ def evaluate(
             "policy": policy_figures,
             "solver": solver_figures,
         }
+        if correction is not None:
+            row["aim_correction"] = slot_env.last
         progress(
             f"{sample.id}: aim error {policy_figures['aim_error_deg']:.2f} deg (solver "
             f"{solver_figures['aim_error_deg']:.2f}), joint error "
@@ -751,9 +775,25 @@ def evaluate(
             + (f"ended at step {episode.steps} ({episode.end})" if episode.fell else "completed")
             + f", {episode.wall_seconds:.2f} s"
         )
+        if correction is not None and slot_env.last is not None:
+            solve = slot_env.last
+            progress(
+                f"  aim correction ({solve['status']}): predicted aim error at T "
+                + " -> ".join(f"{a:.2f}" for a in solve["predicted_aim_deg"])
+                + f" deg, {1000 * solve['seconds']:.0f} ms"
+            )
         if noisy_starts:
             row["noisy"] = _noisy_episodes(
-                model, task, sample, meta, start, base, table, noisy_starts, start_noise_rad
+                model,
+                task,
+                sample,
+                meta,
+                start,
+                base,
+                table,
+                noisy_starts,
+                start_noise_rad,
+                correction,
             )
             progress(
                 f"  with start noise {start_noise_rad:g} rad: {row['noisy']['completed']} of "
@@ -778,6 +818,7 @@ def evaluate(
         "task": task,
         "start": start,
         "references_are": kind,
+        "aim_correction": None if aim_correction is None else aim_correction.summary(),
         "targets": rows,
         "mean": means,
         "goals": _goals(means["policy"], rows, noisy_completed, kind),
@@ -823,9 +864,10 @@ def _noisy_episodes(
     table: ReferenceTable,
     episodes: int,
     noise_rad: float,
+    correction: tuple[AimCorrection, Any] | None = None,
 ) -> dict[str, Any]:
     """``episodes`` more episodes of one target, their starts perturbed (seeds 1..episodes)."""
-    slot_env, env = _policy_environment(task, sample, meta, start, base, noise_rad)
+    slot_env, env = _policy_environment(task, sample, meta, start, base, noise_rad, correction)
     runs = [run_policy(model, slot_env, env, table, seed=seed) for seed in range(1, episodes + 1)]
     slot_env.close()
     return {

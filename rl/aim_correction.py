@@ -1,0 +1,312 @@
+"""A terminal aim correction of a policy's motion, by shooting through the simulator.
+
+A policy brings the rifle near its target at the task's end ``T`` but, being a smooth fit of
+its teacher, not onto it: the kneel's is 3-5 deg off. :class:`TerminalAim` closes that gap as
+a trajectory optimiser would, with the simulator as its model. At ``lead_s`` before ``T`` it
+
+1. predicts the rest of the motion up to ``T + window_steps`` control steps: the policy in the
+   loop, on a copy of the physics (:meth:`~predyn.envs.base_env.PredynEnv.what_if`);
+2. reads the sight line's error at the frames ``T - window_steps ... T + window_steps`` (the
+   target's direction in the rifle's sight frame, the rear sight's pair of
+   :meth:`~predyn.envs.base_env.PredynEnv.sight_features`, whose norm is the sine of the
+   angle ``predyn eval`` reports);
+3. solves for the constant offset of the aiming arm's servo targets, from now on, that zeroes
+   those errors: Gauss-Newton in a 2-D aim correction ``v``, the offset being ``-J+ v`` with
+   ``J+`` the damped pseudo-inverse of the sight error's kinematic Jacobian in the arm's joints
+   now; the errors' sensitivity to ``v`` starts as the kinematic one (the identity per frame)
+   and is updated by Broyden from each prediction.
+
+The episode then plays the policy with that offset added to its servo targets. The prediction
+is the episode (the same simulator and the same deterministic policy), so the error the last
+iteration predicts is the error the episode has at ``T``.
+
+It costs up to ``iterations + 1`` predictions of ``lead_s`` and ``window_steps`` control steps
+(fewer once a prediction is within ``tolerance_deg``; on the kneel, 3 iterations over 0.3 s:
+17 control steps each, about 40 ms in all), and it does not hold
+the aim: the offset is constant from ``T - lead_s`` on, so the rifle's sway in the hold (the
+policy's own) goes on around the corrected aim, as ``aim_hold_deg`` shows.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, cast
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from predyn.envs.base_env import PredynEnv
+from predyn.rl.scenarios import ReferenceResidual
+
+FloatArray = NDArray[np.float64]
+Actor = Callable[[FloatArray], NDArray[np.float32]]
+"""A deterministic policy: observation to action."""
+
+AIMING_ARM = (
+    "right_shoulder_flexion",
+    "right_shoulder_abduction",
+    "right_shoulder_internal_rotation",
+    "right_elbow_flexion",
+    "right_wrist_flexion",
+    "right_wrist_radial_deviation",
+)
+"""The joints whose servo targets the correction moves: the arm that holds the rifle's grip."""
+
+
+@dataclass(frozen=True)
+class AimCorrection:
+    """Options of :class:`TerminalAim`."""
+
+    lead_s: float = 0.3
+    """How long before the task's end the correction is solved and starts, s."""
+    iterations: int = 3
+    """Gauss-Newton iterations at most (each one prediction more)."""
+    tolerance_deg: float = 0.2
+    """Iterating stops once the predicted aim error at the task's end is below this, deg."""
+    window_steps: int = 2
+    """Control steps either side of the task's end whose sight errors are zeroed."""
+    damping: float = 0.02
+    """Damping of the Jacobian's pseudo-inverse (in its units: sine per rad)."""
+    max_correction_rad: float = 0.3
+    """Largest offset of a servo target, rad."""
+    joints: tuple[str, ...] = field(default=AIMING_ARM)
+    """The joints whose servo targets are offset."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lead_s) and self.lead_s > 0.0):
+            raise ValueError(f"lead_s: {self.lead_s!r} is not allowed; use a number > 0 s")
+        for name in ("iterations", "window_steps"):
+            value = getattr(self, name)
+            low = 1 if name == "iterations" else 0
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name}: {value!r} is not allowed; use a whole number >= {low}")
+        for name in ("tolerance_deg", "damping", "max_correction_rad"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name}: {value!r} is not allowed; use a number > 0")
+        if not self.joints:
+            raise ValueError("joints: give at least one joint")
+
+    def summary(self) -> dict[str, Any]:
+        """The options as plain data (``eval.json``)."""
+        out = asdict(self)
+        out["joints"] = list(self.joints)
+        return out
+
+
+def deterministic_actor(model: Any) -> Actor:
+    """The deterministic action of a stable-baselines3 policy, as ``model.predict`` gives it.
+
+    For a Gaussian policy the same operations as ``predict`` (the mean action of the actor's
+    network, clipped to the action space), without its bookkeeping: a third of the time.
+    """
+    import torch
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+
+    policy = model.policy
+    low, high = model.action_space.low, model.action_space.high
+    gaussian = isinstance(getattr(policy, "action_dist", None), DiagGaussianDistribution)
+
+    def act(observation: FloatArray) -> NDArray[np.float32]:
+        with torch.inference_mode():
+            x = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
+            if gaussian:
+                features = policy.pi_features_extractor(x)
+                action = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            else:
+                action = policy.get_distribution(x).get_actions(deterministic=True)
+        return np.clip(action.numpy()[0], low, high).astype(np.float32)
+
+    return act
+
+
+class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArray[np.float32]]):
+    """The policy's actions, with the terminal aim correction added (see the module docs).
+
+    ``env``: a scenario's environment as :func:`~predyn.rl.scenarios.make_scenario_env` builds
+    it (observation wrappers, and the residual's action mapping outermost if any). ``actor``:
+    the policy that drives it, for the predictions. After each episode :attr:`last` holds what
+    the correction did (``None`` before the correction's time).
+
+    Raises:
+        ValueError: not an aiming task, ``lead_s`` not inside the task, an unknown joint, or a
+            wrapper the predictions cannot reproduce.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[FloatArray, NDArray[np.float32]],
+        actor: Actor,
+        config: AimCorrection | None = None,
+    ) -> None:
+        super().__init__(env)
+        self.config = config or AimCorrection()
+        self.actor = actor
+        u = cast(PredynEnv, env.unwrapped)
+        if not u.task.aim:
+            raise ValueError(f"aim correction: task {u.task.name!r} has no aim")
+        dt = u.config.control_dt
+        self.end_step = round(u.task.duration_s / dt)
+        self.start_step = self.end_step - round(self.config.lead_s / dt)
+        if not 0 <= self.start_step < self.end_step:
+            raise ValueError(
+                f"lead_s: {self.config.lead_s} s is not inside the task's "
+                f"{u.task.duration_s} s (at least one control step of {dt} s)"
+            )
+        m = u.model
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
+        unknown = [n for n in self.config.joints if n not in names]
+        if unknown:
+            raise ValueError(f"joints: {unknown} are not joints of the model")
+        joint_of = list(m.actuator_trnid[:, 0])
+        ids = [names.index(n) for n in self.config.joints]
+        self._actuators = np.array([joint_of.index(j) for j in ids])
+        self._qpos = np.array([m.jnt_qposadr[j] for j in ids])
+        span = u.target_upper[self._actuators] - u.target_lower[self._actuators]
+        self._units = 2.0 / span
+        """Action units per radian of servo target, on the corrected actuators."""
+        self._residual: ReferenceResidual | None = None
+        self._observers: list[gym.ObservationWrapper[Any, Any, Any]] = []
+        layer: Any = env
+        while isinstance(layer, gym.Wrapper):
+            if isinstance(layer, ReferenceResidual) and layer is env:
+                self._residual = layer
+            elif isinstance(layer, gym.ObservationWrapper):
+                self._observers.insert(0, layer)
+            elif isinstance(layer, gym.ActionWrapper):
+                raise ValueError(
+                    f"aim correction: the predictions cannot reproduce {type(layer).__name__}"
+                )
+            layer = layer.env
+        self._inner: gym.Env[FloatArray, NDArray[np.float32]] = (
+            env if self._residual is None else cast(Any, self._residual).env
+        )
+        self.unwrapped_env = u
+        self.offset_rad = np.zeros(len(self._actuators))
+        self.last: dict[str, Any] | None = None
+
+    # --------------------------------------------------------------------------- gym API
+    def reset(self, **kwargs: Any) -> tuple[FloatArray, dict[str, Any]]:
+        """Reset the environment and forget the last correction."""
+        self.offset_rad = np.zeros(len(self._actuators))
+        self.last = None
+        return self.env.reset(**kwargs)
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+        """Step with the correction added; solve it first at its time."""
+        u = self.unwrapped_env
+        if u.step_count == self.start_step and self.last is None:
+            self.last = self.solve()
+            self.offset_rad = np.asarray(self.last["offset_rad"])
+        obs, reward, terminated, truncated, info = self._inner.step(self.env_action(action))
+        return obs, float(reward), terminated, truncated, info
+
+    def env_action(self, action: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The environment's action for the policy's ``action`` now, the offset added."""
+        out = np.asarray(
+            action if self._residual is None else self._residual.action(action), dtype=float
+        )
+        if self.unwrapped_env.step_count >= self.start_step:
+            out = out.copy()
+            out[self._actuators] += self.offset_rad * self._units
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+
+    # ------------------------------------------------------------------------ the solve
+    def observe(self) -> FloatArray:
+        """The policy's observation of the present state."""
+        obs = self.unwrapped_env.observation()
+        for layer in self._observers:
+            obs = layer.observation(obs)
+        return obs
+
+    def predict(self, offset_rad: FloatArray) -> FloatArray:
+        """Sight errors ``(frames, 2)`` at the objective's frames with ``offset_rad`` from now.
+
+        NaN where the prediction's physics diverged.
+        """
+        u, c = self.unwrapped_env, self.config
+        first = self.end_step - c.window_steps
+        last = self.end_step + c.window_steps
+        errors = np.full((last - first + 1, 2), np.nan)
+        saved = self.offset_rad
+        self.offset_rad = offset_rad
+        try:
+            with u.what_if():
+                while u.step_count < last:
+                    u.advance(self.env_action(self.actor(self.observe())))
+                    if not np.all(np.isfinite(u.data.qpos)):
+                        break
+                    if u.step_count >= first:
+                        errors[u.step_count - first] = u.sight_features()[:2]
+        finally:
+            self.offset_rad = saved
+        return errors
+
+    def jacobian(self) -> FloatArray:
+        """The sight error's kinematic Jacobian ``(2, joints)`` in the corrected joints, now."""
+        u = self.unwrapped_env
+        out = np.zeros((2, len(self._qpos)))
+        step = 1e-6
+        with u.what_if():
+            d = u.data
+            e0 = u.sight_features()[:2]
+            q = d.qpos.copy()
+            for k, i in enumerate(self._qpos):
+                d.qpos[:] = q
+                d.qpos[i] += step
+                mujoco.mj_kinematics(u.model, d)
+                out[:, k] = (u.sight_features()[:2] - e0) / step
+        return out
+
+    def solve(self) -> dict[str, Any]:
+        """The offset for this episode and how the predicted aim error at ``T`` went, deg.
+
+        ``predicted_aim_deg``: before the correction, then after each iteration; the offset is
+        the last iteration's whose prediction stayed finite (none if the first did not).
+        """
+        c = self.config
+        tick = time.perf_counter()
+        jac = self.jacobian()
+        pinv = jac.T @ np.linalg.inv(jac @ jac.T + c.damping**2 * np.eye(2))
+        frames = 2 * c.window_steps + 1
+        at_end = c.window_steps
+
+        def offset(v: FloatArray) -> FloatArray:
+            return np.clip(-pinv @ v, -c.max_correction_rad, c.max_correction_rad)
+
+        def degrees(errors: FloatArray) -> float:
+            return math.degrees(math.asin(min(1.0, float(np.linalg.norm(errors[at_end])))))
+
+        v = np.zeros(2)
+        errors = self.predict(np.zeros(len(self._qpos)))
+        predicted = [degrees(errors)]
+        sensitivity = np.tile(np.eye(2), (frames, 1))  # -d(errors)/dv, kinematic at first
+        status = "solved" if np.all(np.isfinite(errors)) else "the prediction diverged"
+        for iteration in range(1, c.iterations + 1):
+            if status != "solved" or predicted[-1] < c.tolerance_deg:
+                break
+            r = errors.ravel()
+            step = np.linalg.lstsq(sensitivity, r, rcond=None)[0]
+            if not float(step @ step) > 0.0:
+                break
+            trial = self.predict(offset(v + step))
+            if not np.all(np.isfinite(trial)):
+                status = f"the prediction diverged at iteration {iteration}"
+                break
+            change = trial.ravel() - r
+            sensitivity += np.outer(-change - sensitivity @ step, step) / float(step @ step)
+            v, errors = v + step, trial
+            predicted.append(degrees(errors))
+        return {
+            "status": status,
+            "offset_rad": offset(v).tolist(),
+            "predicted_aim_deg": predicted,
+            "seconds": time.perf_counter() - tick,
+        }

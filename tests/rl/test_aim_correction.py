@@ -1,0 +1,100 @@
+"""The terminal aim correction: its actor is predict's, its predictions are the episode."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from predyn.cli import main
+from predyn.rl.aim_correction import AimCorrection, TerminalAim, deterministic_actor
+from predyn.rl.evaluate import evaluate
+from predyn.rl.scenarios import ENV_IDS
+from predyn.rl.train import load_policy
+
+SHIPPED_KNEEL = Path(__file__).resolve().parents[2] / "rl" / "policies" / "kneel.zip"
+
+
+def _env():
+    env = gym.make(ENV_IDS["kneel"])
+    env.reset(seed=3)
+    return env
+
+
+def test_the_actor_gives_the_actions_of_predict_exactly():
+    """The evaluation's actor and the predictions' are ``model.predict``, to the last bit."""
+    model, _ = load_policy(SHIPPED_KNEEL)
+    act = deterministic_actor(model)
+    rng = np.random.default_rng(0)
+    size = model.observation_space.shape[0]
+    for scale in (0.1, 1.0, 30.0):  # the last far outside the normaliser's clip
+        for _ in range(20):
+            obs = scale * rng.standard_normal(size)
+            expected, _ = model.predict(obs, deterministic=True)
+            assert np.array_equal(act(obs), expected)
+
+
+@pytest.mark.parametrize(
+    "options, words",
+    [
+        ({"lead_s": 0.0}, "lead_s"),
+        ({"iterations": 0}, "iterations"),
+        ({"window_steps": -1}, "window_steps"),
+        ({"tolerance_deg": float("nan")}, "tolerance_deg"),
+        ({"joints": ()}, "joints"),
+    ],
+)
+def test_bad_options_are_refused(options, words):
+    with pytest.raises(ValueError, match=words):
+        AimCorrection(**options)
+
+
+def test_a_correction_the_task_cannot_hold_is_refused():
+    env = _env()
+    act = lambda obs: np.zeros(env.action_space.shape, dtype=np.float32)  # noqa: E731
+    with pytest.raises(ValueError, match="not inside the task"):
+        TerminalAim(env, act, AimCorrection(lead_s=3.5))
+    with pytest.raises(ValueError, match="not joints of the model"):
+        TerminalAim(env, act, AimCorrection(joints=("right_elbow",)))
+
+
+def test_the_aim_flags_go_with_the_correction(capsys, tmp_path):
+    argv = ["eval", "aim", "--policy", str(tmp_path / "p.zip"), "--references", "x"]
+    assert main([*argv, "--aim-lead", "0.2"]) == 2
+    assert "go with --aim-correction" in capsys.readouterr().err
+    assert main([*argv, "--aim-correction", "--aim-lead", "5"]) == 2
+    assert "does not exist" in capsys.readouterr().err  # lead_s is checked on the task
+
+
+@pytest.mark.slow
+def test_the_correction_predicts_its_episode_exactly(tmp_path, tiny_run, training_reference):
+    """The prediction without the offset is the uncorrected episode's aim at T, and the last
+    one the corrected episode's: the same simulator and the same deterministic policy."""
+    plain = evaluate(tiny_run.policy, [training_reference], tmp_path / "plain", record=False)
+    lines: list[str] = []
+    corrected = evaluate(
+        tiny_run.policy,
+        [training_reference],
+        tmp_path / "corrected",
+        record=False,
+        progress=lines.append,
+        aim_correction=AimCorrection(iterations=4, tolerance_deg=0.05),
+    )
+    row = corrected["targets"][0]
+    solve = row["aim_correction"]
+    assert solve["status"] == "solved", solve
+    predicted = solve["predicted_aim_deg"]
+    before = plain["targets"][0]["policy"]["aim_error_deg"]
+    assert predicted[0] == pytest.approx(before, abs=1e-6)
+    assert row["policy"]["aim_error_deg"] == pytest.approx(predicted[-1], abs=1e-6)
+    assert predicted[-1] < 0.5 * predicted[0], predicted
+    assert len(predicted) >= 2 and max(abs(x) for x in solve["offset_rad"]) <= 0.3
+    assert row["policy"]["wall_seconds"] > solve["seconds"] > 0
+    written = json.loads((tmp_path / "corrected" / "eval.json").read_text())
+    assert written["aim_correction"]["iterations"] == 4
+    assert written["aim_correction"]["joints"][0] == "right_shoulder_flexion"
+    assert plain["aim_correction"] is None
+    assert any(line.startswith("  aim correction (solved): predicted") for line in lines)
