@@ -10,11 +10,11 @@ a trajectory optimiser would, with the simulator as its model. At ``lead_s`` bef
    target's direction in the rifle's sight frame, the rear sight's pair of
    :meth:`~predyn.envs.base_env.PredynEnv.sight_features`, whose norm is the sine of the
    angle ``predyn eval`` reports);
-3. solves for the constant offset of the aiming arm's servo targets, from now on, that zeroes
-   those errors: Gauss-Newton in a 2-D aim correction ``v``, the offset being ``-J+ v`` with
-   ``J+`` the damped pseudo-inverse of the sight error's kinematic Jacobian in the arm's joints
-   now; the errors' sensitivity to ``v`` starts as the kinematic one (the identity per frame)
-   and is updated by Broyden from each prediction.
+3. solves for the constant offset of the aiming arm's servo targets, from now on, that makes
+   those errors least (least squares): Gauss-Newton in a 2-D aim correction ``v``, the offset
+   being ``-J+ v`` with ``J+`` the damped pseudo-inverse of the sight error's kinematic
+   Jacobian in the arm's joints now; the errors' sensitivity to ``v`` starts as the kinematic
+   one (the identity per frame) and is updated by Broyden from each prediction.
 
 The episode then plays the policy with that offset added to its servo targets. The prediction
 is the episode (the same simulator and the same deterministic policy), so the error the last
@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, cast
 
@@ -42,10 +41,9 @@ from numpy.typing import NDArray
 
 from predyn.envs.base_env import PredynEnv
 from predyn.rl.scenarios import ReferenceResidual
+from predyn.rl.train import Actor
 
 FloatArray = NDArray[np.float64]
-Actor = Callable[[FloatArray], NDArray[np.float32]]
-"""A deterministic policy: observation to action."""
 
 AIMING_ARM = (
     "right_shoulder_flexion",
@@ -69,7 +67,8 @@ class AimCorrection:
     tolerance_deg: float = 0.2
     """Iterating stops once the predicted aim error at the task's end is below this, deg."""
     window_steps: int = 2
-    """Control steps either side of the task's end whose sight errors are zeroed."""
+    """Control steps either side of the task's end whose sight errors the offset makes least
+    (least squares)."""
     damping: float = 0.02
     """Damping of the Jacobian's pseudo-inverse (in its units: sine per rad)."""
     max_correction_rad: float = 0.3
@@ -97,32 +96,6 @@ class AimCorrection:
         out = asdict(self)
         out["joints"] = list(self.joints)
         return out
-
-
-def deterministic_actor(model: Any) -> Actor:
-    """The deterministic action of a stable-baselines3 policy, as ``model.predict`` gives it.
-
-    For a Gaussian policy the same operations as ``predict`` (the mean action of the actor's
-    network, clipped to the action space), without its bookkeeping: a third of the time.
-    """
-    import torch
-    from stable_baselines3.common.distributions import DiagGaussianDistribution
-
-    policy = model.policy
-    low, high = model.action_space.low, model.action_space.high
-    gaussian = isinstance(getattr(policy, "action_dist", None), DiagGaussianDistribution)
-
-    def act(observation: FloatArray) -> NDArray[np.float32]:
-        with torch.inference_mode():
-            x = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
-            if gaussian:
-                features = policy.pi_features_extractor(x)
-                action = policy.action_net(policy.mlp_extractor.forward_actor(features))
-            else:
-                action = policy.get_distribution(x).get_actions(deterministic=True)
-        return np.clip(action.numpy()[0], low, high).astype(np.float32)
-
-    return act
 
 
 class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArray[np.float32]]):

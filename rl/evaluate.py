@@ -85,7 +85,7 @@ from predyn.envs.human.joints import JOINT_NAMES  # noqa: E402
 from predyn.envs.recording import record_motion  # noqa: E402
 from predyn.envs.reference import Reference, load_reference  # noqa: E402
 from predyn.envs.tasks import get_task  # noqa: E402
-from predyn.rl.aim_correction import AimCorrection, TerminalAim, deterministic_actor  # noqa: E402
+from predyn.rl.aim_correction import AimCorrection, TerminalAim  # noqa: E402
 from predyn.rl.dataset import DatasetSample, InvalidDataset, reference_samples  # noqa: E402
 from predyn.rl.scenarios import (  # noqa: E402
     ReferenceTable,
@@ -93,7 +93,7 @@ from predyn.rl.scenarios import (  # noqa: E402
     make_scenario_env,
     scenario_from_reference,
 )
-from predyn.rl.train import load_policy  # noqa: E402
+from predyn.rl.train import deterministic_actor, load_policy  # noqa: E402
 
 FloatArray = NDArray[np.float64]
 
@@ -304,7 +304,7 @@ def run_policy(
 ) -> Episode:
     """Run the policy deterministically for one episode and record what the figures need.
 
-    The actions are ``model.predict``'s (:func:`~predyn.rl.aim_correction.deterministic_actor`:
+    The actions are ``model.predict``'s (:func:`~predyn.rl.train.deterministic_actor`:
     the same numbers, without its bookkeeping).
     """
     act = deterministic_actor(model)

@@ -42,6 +42,7 @@ import yaml
 from numpy.typing import NDArray
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from stable_baselines3.common.utils import LinearSchedule
@@ -60,6 +61,8 @@ from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config,
 from predyn.rl.dataset import reference_samples
 from predyn.rl.scenarios import Scenario, ScenarioEnv, scenario_from_reference
 
+Actor = Callable[[NDArray[np.float64]], NDArray[np.float32]]
+"""A deterministic policy: observation to action (:func:`deterministic_actor`)."""
 NORMALIZER_STD_FLOOR = 0.05
 """Smallest spread of an observation entry in the normaliser (m, rad, rad/s...): entries that
 hardly vary in the normaliser's rollout are not blown up on new targets."""
@@ -769,6 +772,30 @@ def load_policy(path: str | Path) -> tuple[PPO, dict[str, Any]]:
     if "timesteps" not in meta:
         meta["timesteps"] = model.num_timesteps
     return model, meta
+
+
+def deterministic_actor(model: Any) -> Actor:
+    """The deterministic action of a stable-baselines3 policy, as ``model.predict`` gives it.
+
+    For a Gaussian policy the same operations as ``predict`` (the mean action of the actor's
+    network, clipped to the action space), without its bookkeeping: a third of the time.
+    """
+    policy = model.policy
+    low, high = model.action_space.low, model.action_space.high
+    gaussian = isinstance(getattr(policy, "action_dist", None), DiagGaussianDistribution)
+    gaussian = gaussian and not getattr(policy, "squash_output", False)
+
+    def act(observation: NDArray[np.float64]) -> NDArray[np.float32]:
+        with torch.inference_mode():
+            x = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
+            if gaussian:
+                features = policy.pi_features_extractor(x)
+                action = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            else:
+                action = policy.get_distribution(x).get_actions(deterministic=True)
+        return np.clip(action.numpy()[0], low, high).astype(np.float32)
+
+    return act
 
 
 def config_from_file(path: str | Path) -> TrainConfig:

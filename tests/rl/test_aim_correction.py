@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from predyn.cli import main
-from predyn.rl.aim_correction import AimCorrection, TerminalAim, deterministic_actor
+from predyn.rl.aim_correction import AimCorrection, TerminalAim
 from predyn.rl.evaluate import evaluate
 from predyn.rl.scenarios import ENV_IDS
-from predyn.rl.train import load_policy
+from predyn.rl.train import deterministic_actor, load_policy
 
 SHIPPED_KNEEL = Path(__file__).resolve().parents[2] / "rl" / "policies" / "kneel.zip"
 
