@@ -44,6 +44,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -777,11 +778,13 @@ def load_policy(path: str | Path) -> tuple[PPO, dict[str, Any]]:
 def deterministic_actor(model: Any) -> Actor:
     """The deterministic action of a stable-baselines3 policy, as ``model.predict`` gives it.
 
+    ``model``: a trained algorithm (:class:`PPO`) or its policy network.
+
     For a Gaussian policy the same operations as ``predict`` (the mean action of the actor's
     network, clipped to the action space), without its bookkeeping: a third of the time.
     """
-    policy = model.policy
-    low, high = model.action_space.low, model.action_space.high
+    policy: Any = model if isinstance(model, BasePolicy) else model.policy
+    low, high = policy.action_space.low, policy.action_space.high
     gaussian = isinstance(getattr(policy, "action_dist", None), DiagGaussianDistribution)
     gaussian = gaussian and not getattr(policy, "squash_output", False)
 

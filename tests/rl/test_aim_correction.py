@@ -27,7 +27,7 @@ def _env():
 def test_the_actor_gives_the_actions_of_predict_exactly():
     """The evaluation's actor and the predictions' are ``model.predict``, to the last bit."""
     model, _ = load_policy(SHIPPED_KNEEL)
-    act = deterministic_actor(model)
+    act, of_network = deterministic_actor(model), deterministic_actor(model.policy)
     rng = np.random.default_rng(0)
     size = model.observation_space.shape[0]
     for scale in (0.1, 1.0, 30.0):  # the last far outside the normaliser's clip
@@ -35,6 +35,7 @@ def test_the_actor_gives_the_actions_of_predict_exactly():
             obs = scale * rng.standard_normal(size)
             expected, _ = model.predict(obs, deterministic=True)
             assert np.array_equal(act(obs), expected)
+            assert np.array_equal(of_network(obs), expected)  # as the training check gives it
 
 
 @pytest.mark.parametrize(
