@@ -183,6 +183,12 @@ class SolverConfig:
     the NCM rows hold on the area shrunk about its centre by this share (0.25: the centre of
     pressure within the middle 75 %). At 0 an optimal motion puts the centres of pressure on
     the areas' edges (the kneel: every area, at some time), where a simulated foot rolls."""
+    torque_margin: float = 0.0
+    """Share of every joint's torque limit kept clear at the nodes and interval points: the
+    torques stay within ``1 - torque_margin`` of the limits there. Between those points the
+    motion's torques are free; at 0 the going-prone reference's right wrist needs 1.29 times
+    its limit between them (``benchmarks/reference_torques.py``), where a simulated servo
+    saturates."""
     max_iter: int = 3000
     tol: float = 1e-6
     """IPOPT's tolerance on the (scaled) optimality error."""
@@ -271,6 +277,10 @@ class PredictiveProblem:
             raise ValueError(f"swing_clearance_m is {cfg.swing_clearance_m}; use 0 or more")
         if not 0.0 <= cfg.cop_margin < 1.0:
             raise ValueError(f"cop_margin is {cfg.cop_margin}; use 0 or more and less than 1")
+        if not 0.0 <= cfg.torque_margin < 1.0:
+            raise ValueError(
+                f"torque_margin is {cfg.torque_margin}; use 0 or more and less than 1"
+            )
         self.target = np.asarray(self.target, dtype=float)
         self.grid = SplineGrid(
             cfg.n_control or task.n_control, task.duration_s, cfg.n_nodes or task.n_nodes
@@ -342,7 +352,7 @@ class PredictiveProblem:
 
         model = self.human.mj_model
         joint_lo, joint_hi = model.jnt_range[1:, 0], model.jnt_range[1:, 1]
-        torque_lo, torque_hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+        torque_lo, torque_hi = self.torque_bounds()
         inner = 1.0 - cfg.cop_margin
         shapes = [
             ContactArea.rectangle(
@@ -505,6 +515,16 @@ class PredictiveProblem:
         time)."""
         self.lbx, self.ubx = self._bounds(joint_lo, joint_hi)
 
+    def torque_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The joints' torque bounds at the nodes and interval points, N m.
+
+        The model's limits (``actuator_ctrlrange``) drawn in by
+        :attr:`SolverConfig.torque_margin`.
+        """
+        inner = 1.0 - self.config.torque_margin
+        limits = self.human.mj_model.actuator_ctrlrange
+        return inner * limits[:, 0], inner * limits[:, 1]
+
     def interval_wrench_mask(self, k: int) -> NDArray[np.bool_]:
         """Areas carrying a wrench strictly between nodes ``k`` and ``k + 1``.
 
@@ -528,7 +548,7 @@ class PredictiveProblem:
         poses: list[list[dict[str, tuple[Any, Any]]]] = [[] for _ in range(grid.n_nodes - 1)]
         if n_points <= 0:
             return [], poses
-        torque_lo, torque_hi = self.human.mj_model.actuator_ctrlrange.T
+        torque_lo, torque_hi = self.torque_bounds()
         scale_w = ca.repmat(ca.DM(self.wrench_scale), 1, max(n_areas, 1))
         scale = ca.DM([self.weight] * 6)
         zero = np.zeros(N_BASE)

@@ -211,6 +211,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         ground_shapes=args.ground_shapes,
         swing_clearance_m=args.swing_clearance,
         cop_margin=args.cop_margin,
+        torque_margin=args.torque_margin,
     )
     out = Path(args.out)
     try:
@@ -368,6 +369,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="share of every contact area's length and width kept clear of its centre of "
         "pressure (default 0: up to the edges)",
+    )
+    p.add_argument(
+        "--torque-margin",
+        type=share,
+        default=0.0,
+        metavar="S",
+        help="share of every joint's torque limit kept clear at the nodes and interval points "
+        "(default 0: up to the limits; between those points the torques are free)",
     )
     p.add_argument(
         "--hessian-threads",

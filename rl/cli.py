@@ -116,6 +116,7 @@ def dataset_solver_options(args: argparse.Namespace) -> dict[str, Any]:
         "swing_clearance_m": args.swing_clearance,
         "mu": args.mu,
         "cop_margin": args.cop_margin,
+        "torque_margin": args.torque_margin,
     }
     options: dict[str, Any] = {"max_iter": args.max_iter}
     options.update({name: value for name, value in flags.items() if value is not None})
@@ -326,6 +327,13 @@ def add_subcommands(subparsers: Any) -> None:
         metavar="S",
         help="share of every contact area's length and width kept clear of its centre of "
         "pressure (default: 0)",
+    )
+    p.add_argument(
+        "--torque-margin",
+        type=share,
+        metavar="S",
+        help="share of every joint's torque limit kept clear at the nodes and interval points "
+        "(default: 0)",
     )
     p.add_argument("--max-iter", type=positive_int, default=1500, help="IPOPT iteration limit")
     p.add_argument(

@@ -55,6 +55,7 @@ SOLVER_OPTIONS = (
     "ground_shapes",
     "swing_clearance_m",
     "cop_margin",
+    "torque_margin",
     "max_iter",
     "azimuth_deg",
     "mu",

@@ -58,10 +58,11 @@ def test_every_solver_flag_of_a_dataset_is_a_solver_option_it_takes():
         *("dataset", "kneel", "--out", "x", "--nodes", "9", "--control", "9"),
         *("--hessian-threads", "2", "--interval-points", "1", "--interval-contact"),
         *("--ground-shapes", "--swing-clearance", "0.02", "--mu", "0.6", "--cop-margin", "0.25"),
+        *("--torque-margin", "0.2"),
     ]
     args = build_parser().parse_args(argv)
     options = dataset_solver_options(args)
-    assert len(options) == 10  # the nine flags and the iteration limit
+    assert len(options) == 11  # the ten flags and the iteration limit
     assert set(options) <= set(SOLVER_OPTIONS)
     SolverConfig(**options)
 
