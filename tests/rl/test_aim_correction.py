@@ -11,11 +11,12 @@ import pytest
 
 from predyn.cli import main
 from predyn.rl.aim_correction import AimCorrection, TerminalAim
-from predyn.rl.evaluate import evaluate
+from predyn.rl.evaluate import InvalidEvaluation, evaluate
 from predyn.rl.scenarios import ENV_IDS
 from predyn.rl.train import deterministic_actor, load_policy
 
-SHIPPED_KNEEL = Path(__file__).resolve().parents[2] / "rl" / "policies" / "kneel.zip"
+POLICIES = Path(__file__).resolve().parents[2] / "rl" / "policies"
+SHIPPED_KNEEL = POLICIES / "kneel.zip"
 
 
 def _env():
@@ -60,6 +61,11 @@ def test_a_correction_the_task_cannot_hold_is_refused():
         TerminalAim(env, act, AimCorrection(lead_s=3.5))
     with pytest.raises(ValueError, match="not joints of the model"):
         TerminalAim(env, act, AimCorrection(joints=("right_elbow",)))
+
+
+def test_a_task_without_aim_takes_no_correction(tmp_path):
+    with pytest.raises(InvalidEvaluation, match="task 'prone' has no aim"):
+        evaluate(POLICIES / "prone.zip", [tmp_path], tmp_path, aim_correction=AimCorrection())
 
 
 def test_the_aim_flags_go_with_the_correction(capsys, tmp_path):
