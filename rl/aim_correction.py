@@ -22,7 +22,7 @@ iteration predicts is the error the episode has at ``T``.
 
 It costs up to ``iterations + 1`` predictions of ``lead_s`` and ``window_steps`` control steps
 (fewer once a prediction is within ``tolerance_deg``; on the kneel, 3 iterations over 0.3 s:
-17 control steps each, about 40 ms in all), and it does not hold
+17 control steps each, 19-43 ms in all), and it does not hold
 the aim: the offset is constant from ``T - lead_s`` on, so the rifle's sway in the hold (the
 policy's own) goes on around the corrected aim, as ``aim_hold_deg`` shows.
 """
