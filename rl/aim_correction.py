@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from predyn.envs.base_env import PredynEnv
+from predyn.envs.human.joints import JOINT_INDEX
 from predyn.rl.scenarios import ReferenceResidual
 from predyn.rl.train import Actor
 
@@ -131,15 +132,12 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
                 f"lead_s: {self.config.lead_s} s is not inside the task's "
                 f"{u.task.duration_s} s (at least one control step of {dt} s)"
             )
-        m = u.model
-        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
-        unknown = [n for n in self.config.joints if n not in names]
+        unknown = [n for n in self.config.joints if n not in JOINT_INDEX]
         if unknown:
             raise ValueError(f"joints: {unknown} are not joints of the model")
-        joint_of = list(m.actuator_trnid[:, 0])
-        ids = [names.index(n) for n in self.config.joints]
-        self._actuators = np.array([joint_of.index(j) for j in ids])
-        self._qpos = np.array([m.jnt_qposadr[j] for j in ids])
+        # one servo per joint, in the joints' order, after the free base's 7 coordinates
+        self._actuators = np.array([JOINT_INDEX[n] for n in self.config.joints])
+        self._qpos = 7 + self._actuators
         span = u.target_upper[self._actuators] - u.target_lower[self._actuators]
         self._units = 2.0 / span
         """Action units per radian of servo target, on the corrected actuators."""
@@ -178,17 +176,23 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         if u.step_count == self.start_step and self.last is None:
             self.last = self.solve()
             self.offset_rad = np.asarray(self.last["offset_rad"])
-        obs, reward, terminated, truncated, info = self._inner.step(self.env_action(action))
+        env_action = self.env_action(action, self.offset_rad)
+        obs, reward, terminated, truncated, info = self._inner.step(env_action)
         return obs, float(reward), terminated, truncated, info
 
-    def env_action(self, action: NDArray[np.float32]) -> NDArray[np.float32]:
-        """The environment's action for the policy's ``action`` now, the offset added."""
+    def env_action(
+        self, action: NDArray[np.float32], offset_rad: FloatArray
+    ) -> NDArray[np.float32]:
+        """The environment's action for the policy's ``action`` now.
+
+        ``offset_rad`` is added to the corrected servo targets from the correction's start on.
+        """
         out = np.asarray(
             action if self._residual is None else self._residual.action(action), dtype=float
         )
         if self.unwrapped_env.step_count >= self.start_step:
             out = out.copy()
-            out[self._actuators] += self.offset_rad * self._units
+            out[self._actuators] += offset_rad * self._units
         return np.clip(out, -1.0, 1.0).astype(np.float32)
 
     # ------------------------------------------------------------------------ the solve
@@ -208,18 +212,13 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         first = self.end_step - c.window_steps
         last = self.end_step + c.window_steps
         errors = np.full((last - first + 1, 2), np.nan)
-        saved = self.offset_rad
-        self.offset_rad = offset_rad
-        try:
-            with u.what_if():
-                while u.step_count < last:
-                    u.advance(self.env_action(self.actor(self.observe())))
-                    if not np.all(np.isfinite(u.data.qpos)):
-                        break
-                    if u.step_count >= first:
-                        errors[u.step_count - first] = u.sight_features()[:2]
-        finally:
-            self.offset_rad = saved
+        with u.what_if():
+            while u.step_count < last:
+                u.advance(self.env_action(self.actor(self.observe()), offset_rad))
+                if not np.all(np.isfinite(u.data.qpos)):
+                    break
+                if u.step_count >= first:
+                    errors[u.step_count - first] = u.sight_features()[:2]
         return errors
 
     def jacobian(self) -> FloatArray:
