@@ -14,12 +14,11 @@ torque is above 80 % and above 100 % of it.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
 from predyn.envs.human.joints import JOINT_NAMES
-from predyn.rl.dataset import load_dataset
+from predyn.rl.dataset import reference_samples
 from predyn.rl.scenarios import make_scenario_env, scenario_from_reference
 
 NEAR_SHARE = 0.8
@@ -43,7 +42,7 @@ def torque_report(task: str, reference: str, top: int) -> list[str]:
         over = float(dt[share[:, j] > 1.0].sum())
         lines.append(
             f"  {JOINT_NAMES[j]:<34} {share[k, j]:5.2f} of its limit at {ref.times[k]:.2f} s"
-            f" ({tau[k, j]:+.1f} N m); above {NEAR_SHARE:.0%} for {near:.2f} s, above 100 %"
+            f" ({tau[k, j]:+.1f} N m); above {100 * NEAR_SHARE:.0f} % for {near:.2f} s, above 100 %"
             f" for {over:.2f} s"
         )
     return lines
@@ -55,15 +54,8 @@ def main() -> None:
     parser.add_argument("reference", help="a reference .npz, a solve's folder or a dataset folder")
     parser.add_argument("--top", type=int, default=5, help="joints to show (default 5)")
     args = parser.parse_args()
-    path = Path(args.reference)
-    if (path / "manifest.json").exists():
-        references = [str(s.reference) for s in load_dataset(path)]
-    elif path.is_dir():
-        references = [str(path / "reference.npz")]
-    else:
-        references = [str(path)]
-    for reference in references:
-        for line in torque_report(args.task, reference, args.top):
+    for sample in reference_samples([args.reference], include_unconverged=True):
+        for line in torque_report(args.task, str(sample.reference), args.top):
             print(line)
 
 
