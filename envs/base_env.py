@@ -1005,7 +1005,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         the episode. Only the physics and the clock run inside: no contact analysis, reward,
         termination or recording.
         """
-        saved = (self.data, self.time_s, self.step_count, self._phase_time, self._phase_now)
+        saved = (self.data, self.time_s, self.step_count)  # the phase's cache is keyed by time
         if self._what_if_data is None:
             self._what_if_data = mujoco.MjData(self.model)
         mujoco.mj_copyData(self._what_if_data, self.model, self.data)
@@ -1013,7 +1013,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         try:
             yield
         finally:
-            self.data, self.time_s, self.step_count, self._phase_time, self._phase_now = saved
+            self.data, self.time_s, self.step_count = saved
 
     def advance(self, action: NDArray[np.float32]) -> None:
         """The physics of one control step of ``action`` and the clock, nothing else.
