@@ -30,10 +30,16 @@ joint_error_deg             mean over steps of the RMS joint-angle error against
 wall_seconds                wall time to produce the motion, s (policy: the episode,
                             simulation included; solver: the dataset's build and solve time)
 policy_seconds              policy inference only, s (policy)
+solve_seconds               the solve alone, s (solver: IPOPT from its start, the building
+                            of the problem left out; NaN where the dataset has no report)
 ==========================  ===============================================================
 
-The goals' effort ratio and speed-up are taken over the targets whose episode completed: a
-motion cut short costs less effort and time than a whole one.
+The goals' effort ratio and speed-ups are taken over the targets whose episode completed: a
+motion cut short costs less effort and time than a whole one. The speed-up is judged twice:
+``speedup`` against the dataset's wall times (each solve and, in the first solve of a
+dataset's process, the building of its problem, a minute or more that the later solves
+share), and ``speedup_solve`` against the solves alone. A set of a few warm-started solves
+with one build in it can meet the first and not the second.
 
 With ``noisy_starts`` N, each target is also run N more times, each start's joint angles
 perturbed by uniform noise of ``start_noise_rad`` (the environments' own ``reset_noise_rad``,
@@ -446,23 +452,28 @@ def training_samples(meta: dict[str, Any]) -> list[DatasetSample] | None:
         return None
 
 
-def _completed_ratios(rows: Sequence[dict[str, Any]]) -> tuple[float, float]:
-    """Effort ratio and speed-up over the targets whose episode completed (NaN: none did).
+def _completed_ratios(rows: Sequence[dict[str, Any]]) -> tuple[float, float, float]:
+    """Effort ratio and the two speed-ups over the targets whose episode completed.
 
-    A motion cut short costs less effort and time than a whole one: counted in, a fall would
-    bring the policy nearer the effort goal and further past the speed goal.
+    The speed-ups are against the solver's wall time and against its solve alone
+    (``solve_seconds``; NaN if a completed target has none). NaN throughout when no episode
+    completed. A motion cut short costs less effort and time than a whole one: counted in, a
+    fall would bring the policy nearer the effort goal and further past the speed goal.
     """
     done = [r for r in rows if r["end"] == "completed"]
     if not done:
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
 
     def total(who: str, figure: str) -> float:
-        return float(sum(r[who][figure] for r in done))
+        return float(sum(r[who].get(figure, math.nan) for r in done))
 
     effort = total("solver", "effort")
     wall = total("policy", "wall_seconds")
     effort_ratio = total("policy", "effort") / effort if effort > 0 else math.nan
-    return effort_ratio, total("solver", "wall_seconds") / wall if wall > 0 else math.nan
+    if not wall > 0:
+        return effort_ratio, math.nan, math.nan
+    solver_wall, solves = total("solver", "wall_seconds"), total("solver", "solve_seconds")
+    return effort_ratio, solver_wall / wall, solves / wall
 
 
 def _goals(
@@ -476,7 +487,7 @@ def _goals(
     A goal ``applies`` where ``kind`` (the references' kind, as ``references_are``) is the one
     it is for, or is unknown or mixed.
     """
-    effort_ratio, speedup = _completed_ratios(rows)
+    effort_ratio, speedup, speedup_solve = _completed_ratios(rows)
     goals = {
         "aim_error_deg": {
             "for": "held-out",
@@ -495,6 +506,12 @@ def _goals(
             "value": speedup,
             "goal": f">= {GOALS['speedup']:.0f} over the completed targets",
             "met": bool(speedup >= GOALS["speedup"]),
+        },
+        "speedup_solve": {
+            "for": "held-out",
+            "value": speedup_solve,
+            "goal": f">= {GOALS['speedup']:.0f} against the solves alone, the build left out",
+            "met": bool(speedup_solve >= GOALS["speedup"]),
         },
         "joint_error_deg": {
             "for": "training",
@@ -737,6 +754,7 @@ def evaluate(
             "joint_error_deg": episode.joint_error_deg,
             "wall_seconds": episode.wall_seconds,
             "policy_seconds": episode.policy_seconds,
+            "solve_seconds": math.nan,
         }
         solver_effort = reference.solver.get("effort")
         solved = solver_motion(env, reference)
@@ -753,6 +771,7 @@ def evaluate(
             "joint_error_deg": 0.0,
             "wall_seconds": math.nan if wall is None else float(wall),
             "policy_seconds": math.nan,
+            "solve_seconds": float(sample.report.get("solve_seconds", math.nan)),
         }
         row = {
             "id": sample.id,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -30,10 +31,14 @@ def test_eval_writes_every_figure_for_policy_and_solver(tmp_path, tiny_run, held
     assert solver["effort"] > 0 and solver["wall_seconds"] > 1
     assert policy["effort"] > 0 and 0 <= policy["infeasible_contact_share"] <= 1
     assert policy["wall_seconds"] > policy["policy_seconds"] > 0
+    # the solve alone is a part of the dataset's time for the target
+    assert 0 < solver["solve_seconds"] <= solver["wall_seconds"]
+    assert math.isnan(policy["solve_seconds"])
     assert set(written["goals"]) == {
         "aim_error_deg",
         "effort_ratio",
         "speedup",
+        "speedup_solve",
         "joint_error_deg",
         "no_fall_share",
     }
@@ -131,23 +136,31 @@ def test_noisy_starts_count_their_episodes_and_perturb_the_start(
 
 
 def test_effort_ratio_and_speedup_count_the_completed_targets_only():
-    import math
-
     from predyn.rl.evaluate import _completed_ratios
 
-    def row(end, effort, wall, solver_effort, solver_wall):
+    def row(end, effort, wall, solver_effort, solver_wall, solve):
         return {
             "end": end,
             "policy": {"effort": effort, "wall_seconds": wall},
-            "solver": {"effort": solver_effort, "wall_seconds": solver_wall},
+            "solver": {
+                "effort": solver_effort, "wall_seconds": solver_wall, "solve_seconds": solve
+            },
         }
 
-    whole = [row("completed", 30.0, 1.0, 20.0, 100.0), row("completed", 10.0, 1.0, 20.0, 300.0)]
-    cut = row("lost tracking: head_top 0.51 m off", 1.0, 0.1, 20.0, 200.0)
-    assert _completed_ratios(whole) == (1.0, 200.0)
-    # A fall's small effort and short episode do not count: without this, 41 / 60 and 600 / 2.1.
-    assert _completed_ratios([*whole, cut]) == (1.0, 200.0)
+    whole = [
+        row("completed", 30.0, 1.0, 20.0, 100.0, 10.0),
+        row("completed", 10.0, 1.0, 20.0, 300.0, 30.0),
+    ]
+    cut = row("lost tracking: head_top 0.51 m off", 1.0, 0.1, 20.0, 200.0, 20.0)
+    assert _completed_ratios(whole) == (1.0, 200.0, 20.0)
+    # A fall's small effort and short episode do not count: without this, 41 / 60, 600 / 2.1
+    # and 60 / 2.1.
+    assert _completed_ratios([*whole, cut]) == (1.0, 200.0, 20.0)
     assert all(math.isnan(v) for v in _completed_ratios([cut]))
+    # a solve without its own time (a reference without a dataset report) leaves that out
+    unknown = row("completed", 10.0, 1.0, 20.0, 300.0, math.nan)
+    ratios = _completed_ratios([whole[0], unknown])
+    assert ratios[:2] == (1.0, 200.0) and math.isnan(ratios[2])
 
 
 def test_an_area_down_but_unloaded_has_no_ncm_margin():
