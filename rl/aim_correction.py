@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from predyn.envs.base_env import PredynEnv
 from predyn.envs.human.joints import JOINT_INDEX
-from predyn.rl.scenarios import ReferenceResidual
+from predyn.rl.scenarios import PolicySide
 from predyn.rl.train import Actor
 
 FloatArray = NDArray[np.float64]
@@ -141,22 +141,11 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         span = u.target_upper[self._actuators] - u.target_lower[self._actuators]
         self._units = 2.0 / span
         """Action units per radian of servo target, on the corrected actuators."""
-        self._residual: ReferenceResidual | None = None
-        self._observers: list[gym.ObservationWrapper[Any, Any, Any]] = []
-        layer: Any = env
-        while isinstance(layer, gym.Wrapper):
-            if isinstance(layer, ReferenceResidual) and layer is env:
-                self._residual = layer
-            elif isinstance(layer, gym.ObservationWrapper):
-                self._observers.insert(0, layer)
-            elif isinstance(layer, gym.ActionWrapper):
-                raise ValueError(
-                    f"aim correction: the predictions cannot reproduce {type(layer).__name__}"
-                )
-            layer = layer.env
-        self._inner: gym.Env[FloatArray, NDArray[np.float32]] = (
-            env if self._residual is None else cast(Any, self._residual).env
-        )
+        try:
+            self._side = PolicySide(env)
+        except ValueError as err:
+            raise ValueError(f"aim correction: the predictions cannot reproduce {err}") from err
+        self._inner = self._side.inner
         self.unwrapped_env = u
         self.offset_rad = np.zeros(len(self._actuators))
         self.last: dict[str, Any] | None = None
@@ -187,9 +176,7 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
 
         ``offset_rad`` is added to the corrected servo targets from the correction's start on.
         """
-        out = np.asarray(
-            action if self._residual is None else self._residual.action(action), dtype=float
-        )
+        out = np.asarray(self._side.env_action(action), dtype=float)
         if self.unwrapped_env.step_count >= self.start_step:
             out = out.copy()
             out[self._actuators] += offset_rad * self._units
@@ -198,10 +185,7 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
     # ------------------------------------------------------------------------ the solve
     def observe(self) -> FloatArray:
         """The policy's observation of the present state."""
-        obs = self.unwrapped_env.observation()
-        for layer in self._observers:
-            obs = layer.observation(obs)
-        return obs
+        return self._side.observe()
 
     def predict(self, offset_rad: FloatArray) -> FloatArray:
         """Sight errors ``(frames, 2)`` at the objective's frames with ``offset_rad`` from now.

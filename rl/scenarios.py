@@ -227,6 +227,55 @@ class ReferenceResidual(gym.ActionWrapper[FloatArray, NDArray[np.float32], NDArr
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
+class PolicySide:
+    """What a policy sees and plays in a scenario's environment, away from its ``step``.
+
+    ``env``: a scenario's environment as :func:`make_scenario_env` builds it. :meth:`observe`
+    is the observation of the unwrapped environment's present state through the observation
+    wrappers, and :meth:`env_action` the environment action a policy action plays now
+    (through :class:`ReferenceResidual` when that is the outermost wrapper). With
+    :meth:`~predyn.envs.base_env.PredynEnv.advance` they play a policy on the physics alone:
+    for predictions on a copy of the state, or a motion without the per-step analysis.
+
+    Raises:
+        ValueError: an action wrapper other than an outermost :class:`ReferenceResidual`.
+    """
+
+    def __init__(self, env: gym.Env[FloatArray, NDArray[np.float32]]) -> None:
+        self.unwrapped = cast(PredynEnv, env.unwrapped)
+        self.residual: ReferenceResidual | None = None
+        self._observers: list[gym.ObservationWrapper[Any, Any, Any]] = []
+        layer: Any = env
+        while isinstance(layer, gym.Wrapper):
+            if isinstance(layer, ReferenceResidual) and layer is env:
+                self.residual = layer
+            elif isinstance(layer, gym.ObservationWrapper):
+                self._observers.insert(0, layer)
+            elif isinstance(layer, gym.ActionWrapper):
+                raise ValueError(
+                    f"{type(layer).__name__} (an action wrapper other than an outermost "
+                    "ReferenceResidual)"
+                )
+            layer = layer.env
+        self.inner: gym.Env[FloatArray, NDArray[np.float32]] = (
+            env if self.residual is None else cast(Any, self.residual).env
+        )
+        """The environment under the residual's mapping (``env`` itself without one)."""
+
+    def observe(self) -> FloatArray:
+        """The policy's observation of the present state."""
+        obs = self.unwrapped.observation()
+        for layer in self._observers:
+            obs = layer.observation(obs)
+        return obs
+
+    def env_action(self, action: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The environment's action for the policy's ``action`` now."""
+        if self.residual is None:
+            return np.asarray(action, dtype=np.float32)
+        return self.residual.action(action)
+
+
 @dataclass
 class ScenarioSlot:
     """A scenario's wrapped environment and its reference table."""

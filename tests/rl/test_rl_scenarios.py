@@ -9,6 +9,7 @@ import pytest
 import predyn  # noqa: F401
 from predyn.envs.env_config import InvalidEnvOption
 from predyn.rl.scenarios import (
+    PolicySide,
     Scenario,
     ScenarioEnv,
     make_scenario_env,
@@ -124,3 +125,41 @@ def test_scenarios_are_drawn_per_reset(training_reference, held_out_reference):
         avatars.reset(seed=seed)
         masses.add(avatars.current.unwrapped.config.avatar.mass_kg)
     assert masses == {78.0, 60.0}
+
+
+@pytest.mark.parametrize("residual_rad", [0.0, 0.3])
+def test_a_policy_on_the_physics_alone_plays_the_episodes_motion(training_reference, residual_rad):
+    """``PolicySide`` and ``advance`` play a policy as ``step`` does, to the bit: the per-step
+    contact analysis, rewards and terminations feed neither the observation nor the physics."""
+
+    def episode(physics_alone: bool) -> tuple[list[np.ndarray], np.ndarray]:
+        slot = make_scenario_env(
+            "aim", scenario_from_reference(training_reference, "0000"), False, "first",
+            residual_rad, reset_noise_rad=0.01,
+        )
+        obs, _ = slot.env.reset(seed=4)
+        side, u = PolicySide(slot.env), slot.unwrapped
+        weights = np.random.default_rng(0).normal(0.0, 0.05, (u.action_space.shape[0], len(obs)))
+        seen = []
+        for _ in range(30):
+            if physics_alone:
+                obs = side.observe()
+            seen.append(obs.copy())
+            action = np.tanh(weights @ obs).astype(np.float32)  # a policy of the observation
+            if physics_alone:
+                u.advance(side.env_action(action))
+            else:
+                obs, *_ = slot.env.step(action)
+        return seen, u.data.qpos.copy()
+
+    stepped, alone = episode(False), episode(True)
+    assert all(np.array_equal(a, b) for a, b in zip(stepped[0], alone[0], strict=True))
+    assert np.array_equal(stepped[1], alone[1])
+
+
+def test_the_policy_side_refuses_action_wrappers_it_cannot_play(training_reference):
+    slot = make_scenario_env(
+        "aim", scenario_from_reference(training_reference, "0000"), False, "first", 0.3
+    )
+    with pytest.raises(ValueError, match="ClipAction"):
+        PolicySide(gym.wrappers.ClipAction(slot.env))
