@@ -41,9 +41,7 @@ def play(slot_env, env, act, alone: bool) -> tuple[float, int, np.ndarray]:
     if alone:
         while True:
             env.advance(side.env_action(act(side.observe())))
-            errors = env.tracking_errors()
-            lost = bool(errors) and max(errors.values()) > env.config.tracking_limit_m
-            if env.forbidden_contact() or lost or env.step_count >= steps:
+            if env.forbidden_contact() or env.tracking_lost() or env.step_count >= steps:
                 break
     else:
         while True:

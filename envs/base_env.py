@@ -885,7 +885,8 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         points = zip(END_EFFECTOR_SITES, err.tolist(), strict=True)
         return {"root": float(root_err), **dict(points)}
 
-    def _tracking_lost(self) -> bool:
+    def tracking_lost(self) -> bool:
+        """Whether a tracked point is further than ``tracking_limit_m`` from the reference."""
         errors = self.tracking_errors()
         return bool(errors) and max(errors.values()) > self.config.tracking_limit_m
 
@@ -957,7 +958,7 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
         weighted = self._weighted(terms)
         reward = float(sum(weighted.values()))
         forbidden = self.forbidden_contact()
-        lost = self._tracking_lost()
+        lost = self.tracking_lost()
         terminated = bool(unstable or forbidden or lost)
         c = self._last_contact
         info: dict[str, Any] = {f"reward_{k}": v for k, v in weighted.items()}
