@@ -465,7 +465,7 @@ def _completed_ratios(rows: Sequence[dict[str, Any]]) -> tuple[float, float, flo
         return math.nan, math.nan, math.nan
 
     def total(who: str, figure: str) -> float:
-        return float(sum(r[who].get(figure, math.nan) for r in done))
+        return float(sum(r[who][figure] for r in done))
 
     effort = total("solver", "effort")
     wall = total("policy", "wall_seconds")
