@@ -145,7 +145,6 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
             self._side = PolicySide(env)
         except ValueError as err:
             raise ValueError(f"aim correction: the predictions cannot reproduce {err}") from err
-        self._inner = self._side.inner
         self.unwrapped_env = u
         self.offset_rad = np.zeros(len(self._actuators))
         self.last: dict[str, Any] | None = None
@@ -166,7 +165,7 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
             self.last = self.solve()
             self.offset_rad = np.asarray(self.last["offset_rad"])
         env_action = self.env_action(action, self.offset_rad)
-        obs, reward, terminated, truncated, info = self._inner.step(env_action)
+        obs, reward, terminated, truncated, info = self._side.inner.step(env_action)
         return obs, float(reward), terminated, truncated, info
 
     def env_action(
