@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import mujoco
@@ -42,7 +42,9 @@ from numpy.typing import NDArray
 from predyn.envs.base_env import PredynEnv
 from predyn.envs.human.joints import JOINT_INDEX
 from predyn.rl.scenarios import PolicySide
-from predyn.rl.train import Actor
+
+if TYPE_CHECKING:  # the training module's cloning uses this one
+    from predyn.rl.train import Actor
 
 FloatArray = NDArray[np.float64]
 
@@ -152,18 +154,25 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
     # --------------------------------------------------------------------------- gym API
     def reset(self, **kwargs: Any) -> tuple[FloatArray, dict[str, Any]]:
         """Reset the environment and forget the last correction."""
+        self.restart()
+        return self.env.reset(**kwargs)
+
+    def restart(self) -> None:
+        """Forget the last correction: a new episode has started (reset from outside)."""
         self.offset_rad = np.zeros(len(self._actuators))
         self.last = None
-        return self.env.reset(**kwargs)
+
+    def update(self) -> None:
+        """Solve the correction if it is its time and it is not solved yet."""
+        if self.unwrapped_env.step_count == self.start_step and self.last is None:
+            self.last = self.solve()
+            self.offset_rad = np.asarray(self.last["offset_rad"])
 
     def step(
         self, action: NDArray[np.float32]
     ) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """Step with the correction added; solve it first at its time."""
-        u = self.unwrapped_env
-        if u.step_count == self.start_step and self.last is None:
-            self.last = self.solve()
-            self.offset_rad = np.asarray(self.last["offset_rad"])
+        self.update()
         env_action = self.env_action(action, self.offset_rad)
         obs, reward, terminated, truncated, info = self._side.inner.step(env_action)
         return obs, float(reward), terminated, truncated, info

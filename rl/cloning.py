@@ -7,7 +7,10 @@ An expert names the environment's action at the present state of a scenario:
   feed-forward, the labels of plain behaviour cloning;
 - :class:`MPCExpert`: the action of a :class:`~predyn.rl.mpc.SamplingMPC` planned from the
   present physics state: feedback, so it also answers at states off the reference, where a
-  policy that drifts needs an answer.
+  policy that drifts needs an answer;
+- :class:`AimExpert`: the policy's own action with its terminal aim correction
+  (:class:`~predyn.rl.aim_correction.TerminalAim`, solved through the simulator at its time):
+  rounds of it teach the policy the correction it needed, so that it aims without one.
 
 :func:`collect_pairs` plays episodes and records, at every step, the observation and the
 expert's label in the policy's units (corrections with ``residual_rad``). The expert plays,
@@ -31,6 +34,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from predyn.rl.aim_correction import AimCorrection, TerminalAim
 from predyn.rl.mpc import MPCConfig, SamplingMPC
 from predyn.rl.scenarios import ScenarioEnv, ScenarioSlot
 
@@ -82,6 +86,38 @@ class MPCExpert:
     def act(self, slot: ScenarioSlot) -> NDArray[np.float32]:
         """The MPC's action, planned on the simulator from the present state."""
         return self._planners[id(slot)].act()
+
+
+class AimExpert:
+    """The policy's own action, with its terminal aim correction once that is solved.
+
+    ``actor``: the policy being trained (its deterministic action, read live, so each round
+    corrects the last fit). Before the correction's time the label is the policy's action;
+    from then on, that action with the offset of the aiming arm's servo targets that
+    :class:`~predyn.rl.aim_correction.TerminalAim` solves for this episode, from the present
+    state, predicting the policy's own motion on the simulator.
+    """
+
+    slow = False
+
+    def __init__(self, actor: Callable[[NDArray[np.float64]], NDArray[np.float32]]) -> None:
+        self.actor = actor
+        self.config = AimCorrection()
+        self._corrections: dict[int, TerminalAim] = {}
+
+    def begin(self, slot: ScenarioSlot, seed: int) -> None:
+        """Forget the last episode's correction (the seed plays no part)."""
+        correction = self._corrections.get(id(slot))
+        if correction is None:
+            correction = TerminalAim(slot.env, self.actor, self.config)
+            self._corrections[id(slot)] = correction
+        correction.restart()
+
+    def act(self, slot: ScenarioSlot) -> NDArray[np.float32]:
+        """The policy's environment action now, corrected from the correction's time on."""
+        correction = self._corrections[id(slot)]
+        correction.update()
+        return correction.env_action(self.actor(correction.observe()), correction.offset_rad)
 
 
 @dataclass(frozen=True)
@@ -257,8 +293,16 @@ def episode_figures(pairs: Pairs) -> dict[str, float | int]:
     }
 
 
-def expert_of(kind: str, mpc: MPCConfig) -> Expert:
-    """The expert named by ``bc.expert``."""
+def expert_of(
+    kind: str,
+    mpc: MPCConfig,
+    actor: Callable[[NDArray[np.float64]], NDArray[np.float32]] | None = None,
+) -> Expert:
+    """The expert named by ``bc.expert`` (``aim`` corrects ``actor``, the trained policy)."""
     if kind == "mpc":
         return MPCExpert(mpc)
+    if kind == "aim":
+        if actor is None:
+            raise ValueError("bc.expert: aim corrects a policy's own actions; none given")
+        return AimExpert(actor)
     return ReferenceExpert()

@@ -114,15 +114,19 @@ class BCConfig:
     episodes: int = 0
     """Episodes the expert plays to collect pairs (and, with ``rounds``, episodes of each
     DAgger round); 0 switches cloning off."""
-    expert: Literal["reference", "mpc"] = "reference"
+    expert: Literal["reference", "mpc", "aim"] = "reference"
     """Whose actions label the states: ``reference``, the reference's own actions at each
     step (the solver's feed-forward, blind to the state); ``mpc``, the sampling MPC's
     (:mod:`predyn.rl.mpc`, options ``mpc``), planned on the simulator from each state: about
-    0.3-1 s per step on the kneel, so tens of episodes, not hundreds."""
+    0.3-1 s per step on the kneel, so tens of episodes, not hundreds; ``aim``, the policy's
+    own actions with its terminal aim correction (:class:`~predyn.rl.cloning.AimExpert`,
+    :mod:`predyn.rl.aim_correction`), starting from ``init_policy``: each round teaches the
+    last fit the correction it still needed, so that the network aims without one (about
+    0.5 s an episode on the kneel)."""
     rounds: int = 0
-    """DAgger rounds after the first fit (``expert: mpc``): each plays ``episodes`` episodes
-    in which the policy acts at a share ``1 - expert_share`` of the steps, the expert labels
-    every state, and the policy is fitted again to all pairs so far."""
+    """DAgger rounds after the first fit (``expert: mpc`` or ``aim``): each plays ``episodes``
+    episodes in which the policy acts at a share ``1 - expert_share`` of the steps, the expert
+    labels every state, and the policy is fitted again to all pairs so far."""
     expert_share: float = 0.5
     """In DAgger rounds, the share of steps at which the expert's action is played instead of
     the policy's (0: the policy alone drives; the expert still labels every state)."""
@@ -152,8 +156,9 @@ class BCConfig:
     """The policy the cloning hands on (to PPO, or as the run's policy): the last round's, or
     the round's whose check completed the most episodes (among equals, the one whose episodes
     went more steps in all, then the lower mean joint error: where none completes, the round
-    that went furthest). The rounds go on from the last fit either way. ``best`` needs
-    ``check_noisy_starts``."""
+    that went furthest; with ``expert: aim``, the lowest aim error among the rounds that
+    completed 95 % of the checked episodes). The rounds go on from the last fit either way.
+    ``best`` needs ``check_noisy_starts``."""
 
 
 @dataclass(frozen=True)
@@ -182,6 +187,13 @@ class TrainConfig:
     ``target_high``); ``None``: the task's default target."""
     target_high: tuple[float, float, float] | None = None
     """Without references: upper corner of the target box, m."""
+    target_jitter_m: tuple[float, float, float] | None = None
+    """With references: each reference is also a second scenario, whose target is drawn at
+    each reset uniformly within this far of the reference's along each world axis, m, so
+    that half the episodes aim elsewhere. The reference (its motion, its actions and the
+    tracking) stays as solved, as on a held-out target, which runs on the nearest training
+    reference's actions; on a grid of references, half the grid's spacing covers the box
+    between them. ``None``: the references' own targets only."""
     avatars: tuple[str, ...] = ("santos",)
     """Without references: avatars (built-in names or YAML paths) drawn at each reset. With
     references the avatar is each reference's."""
@@ -222,7 +234,8 @@ class TrainConfig:
     """Threads of torch (small MLPs on a shared 2-core machine: 1)."""
     init_policy: str | None = None
     """A trained ``policy.zip`` to start from (fine-tuning: its networks and observation
-    normaliser, the action noise reset to ``ppo.log_std_init``; no behaviour cloning). It must
+    normaliser, the action noise reset to ``ppo.log_std_init``; no behaviour cloning but with
+    ``bc.expert: aim``, which corrects this policy's own actions). It must
     have been trained on the same task's observations and ``ppo.net_arch``. ``None``: new
     networks."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -375,11 +388,32 @@ def _check(config: TrainConfig) -> TrainConfig:
     bc = config.bc
     if bc.rounds < 0:
         raise InvalidTrainConfig(f"bc.rounds: {bc.rounds} is not allowed; use a whole number >= 0")
-    if bc.rounds > 0 and bc.expert != "mpc":
+    if bc.rounds > 0 and bc.expert == "reference":
         raise InvalidTrainConfig(
             "bc.rounds: DAgger needs an expert that answers at the states the policy visits; "
-            "the reference's actions do not look at the state (set bc.expert: mpc)"
+            "the reference's actions do not look at the state (set bc.expert: mpc or aim)"
         )
+    if bc.expert == "aim" and config.init_policy is None:
+        raise InvalidTrainConfig(
+            "bc.expert: aim corrects a trained policy's own actions; give init_policy"
+        )
+    if bc.expert == "aim" and not TASKS[config.task].aim:
+        raise InvalidTrainConfig(f"bc.expert: aim: task {config.task!r} has no aim")
+    if bc.expert == "aim" and config.reference_state_init:
+        raise InvalidTrainConfig(
+            "bc.expert: aim solves the correction before the task's end of episodes that start "
+            "at the first frame; set reference_state_init: false"
+        )
+    if config.target_jitter_m is not None:
+        if not config.references:
+            raise InvalidTrainConfig(
+                "target_jitter_m: moves the references' targets; give references (without "
+                "them, target_low and target_high give the box)"
+            )
+        if not all(j >= 0.0 and math.isfinite(j) for j in config.target_jitter_m):
+            raise InvalidTrainConfig(
+                f"target_jitter_m: {config.target_jitter_m} is not allowed; use distances >= 0 m"
+            )
     if not 0.0 <= bc.expert_share <= 1.0:
         raise InvalidTrainConfig(
             f"bc.expert_share: {bc.expert_share} is not allowed; use a share in [0, 1]"

@@ -57,7 +57,8 @@ class Scenario:
     avatar: Any = "santos"
     """Avatar (name, YAML path or mapping of fields) when there is no reference."""
     target: Any = None
-    """Target option of the environment (a point or ``{"low", "high"}``) without a reference."""
+    """Target option of the environment (a point or ``{"low", "high"}``); with a reference,
+    targets other than its own (``None``: its own)."""
     label: str = ""
     """Name in logs (a dataset sample id)."""
     rifle: dict[str, Any] = field(default_factory=dict)
@@ -85,7 +86,7 @@ def env_options(
     if scenario.reference is not None:
         options["reference"] = scenario.reference
         options["reference_init"] = reference_init
-    elif scenario.target is not None:
+    if scenario.target is not None:
         options["target"] = scenario.target
     return options
 

@@ -31,7 +31,7 @@ import math
 import re
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -134,6 +134,8 @@ class TrainResult:
 def training_scenarios(config: TrainConfig) -> list[Scenario]:
     """The scenarios of a run: one per reference, else one per avatar (with the target box).
 
+    With ``target_jitter_m``, each reference's second scenario comes after the first ones.
+
     Raises:
         InvalidTrainConfig: references given but none usable.
     """
@@ -144,7 +146,21 @@ def training_scenarios(config: TrainConfig) -> list[Scenario]:
                 f"references: no converged reference in {list(config.references)}; set "
                 "include_unconverged: true to imitate last iterates"
             )
-        return [scenario_from_reference(str(s.reference), s.id) for s in samples]
+        scenarios = [scenario_from_reference(str(s.reference), s.id) for s in samples]
+        if config.target_jitter_m is None:
+            return scenarios
+        jitter = np.asarray(config.target_jitter_m)
+        return scenarios + [
+            replace(
+                scenario,
+                target={
+                    "low": tuple((np.asarray(s.target) - jitter).tolist()),
+                    "high": tuple((np.asarray(s.target) + jitter).tolist()),
+                },
+                label=f"{scenario.label} (targets about it)",
+            )
+            for scenario, s in zip(scenarios, samples, strict=True)
+        ]
     target = None
     if config.target_low is not None and config.target_high is not None:
         target = {"low": config.target_low, "high": config.target_high}
@@ -242,6 +258,7 @@ which fit is handed on (the rounds go on from the last fit whatever is kept)."""
 
 
 ADDED_TO_ROUNDS: Mapping[str, Any] = {
+    "target_jitter_m": None,
     "bc.schedule": "constant",
     "bc.mpc.clearance_weight": 0.0,
     "bc.mpc.clearance_m": 0.03,
@@ -274,12 +291,25 @@ def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def check_score(checked: Mapping[str, Any]) -> tuple[int, int, float]:
+CHECK_COMPLETED_SHARE = 0.95
+"""The share of checked episodes a ``bc.expert: aim`` fit must complete to be ranked by its aim
+(:func:`check_score`): the training goal's, no fall in at least 95 % of episodes."""
+
+
+def check_score(checked: Mapping[str, Any], expert: str = "mpc") -> tuple[float, ...]:
     """How ``bc.keep: best`` ranks a fit's check (the higher, the better).
 
     Episodes completed, then steps gone in all (where none completes, the fit that goes
-    furthest), then the lower mean joint error.
+    furthest), then the lower mean joint error. For ``bc.expert: aim``, whose fits follow the
+    references alike and differ in how they aim: first whether at least
+    :data:`CHECK_COMPLETED_SHARE` of the episodes completed (the training goal's share), then
+    the lower aim error at the task's end, then episodes completed.
     """
+    if expert == "aim":
+        aim = float(checked["aim_error_deg"])
+        completed = int(checked["completed"])
+        enough = completed >= CHECK_COMPLETED_SHARE * int(checked["episodes"])
+        return (int(enough), -aim if math.isfinite(aim) else -math.inf, completed)
     return (int(checked["completed"]), int(sum(checked["steps"])), -checked["joint_error_deg"])
 
 
@@ -312,11 +342,16 @@ def behaviour_cloning(
     env = make_scenario_env(config, scenarios)
     env.reset(seed=config.seed + 2)
     rng = np.random.default_rng(config.seed + 2)
-    expert = expert_of(bc.expert, bc.mpc)
+    expert = expert_of(bc.expert, bc.mpc, deterministic_actor(model.policy))
     if bc.expert == "mpc":
         progress(
             f"behaviour cloning on the MPC's actions ({bc.mpc.samples} samples per step): "
             f"{bc.episodes} episodes, then {bc.rounds} DAgger round(s) of as many"
+        )
+    elif bc.expert == "aim":
+        progress(
+            f"behaviour cloning on the policy's own actions with its terminal aim correction: "
+            f"{bc.episodes} episodes, then {bc.rounds} round(s) of as many"
         )
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
@@ -328,7 +363,7 @@ def behaviour_cloning(
         from predyn.rl.evaluate import training_check  # evaluate imports this module
 
         check = training_check(policy_meta(config), bc.check_noisy_starts)
-    best: tuple[tuple[int, int, float], int, dict[str, torch.Tensor]] | None = None
+    best: tuple[tuple[float, ...], int, dict[str, torch.Tensor]] | None = None
     for r in range(bc.rounds + 1):
         round_start = time.perf_counter()
         stamp = _cloning_stamp(config, r)
@@ -369,7 +404,7 @@ def behaviour_cloning(
             "final_mse": loss_value,
             "seconds": time.perf_counter() - round_start,
         }
-        if bc.rounds or bc.expert == "mpc":
+        if bc.rounds or bc.expert != "reference":
             progress(
                 f"  round {r}: {figures['completed']} of {figures['episodes']} episodes "
                 f"completed, {figures['mean_steps']:.0f} steps in the mean; fitted to "
@@ -385,7 +420,7 @@ def behaviour_cloning(
                 f"{checked['joint_error_deg']:.2f} deg, aim error at the task's end "
                 f"{checked['aim_error_deg']:.2f} deg (first frames)"
             )
-            score = check_score(checked)
+            score = check_score(checked, bc.expert)
             if best is None or score > best[0]:
                 state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
                 best = (score, r, state)
@@ -670,6 +705,10 @@ def train(
             model.policy.load_state_dict(start_from.policy.state_dict())
             with torch.no_grad():
                 cast(torch.Tensor, model.policy.log_std).fill_(p.log_std_init)
+            if config.bc.expert == "aim" and config.bc.episodes > 0:
+                bc_figures = behaviour_cloning(
+                    model, config, scenarios, progress, out / CLONING_FOLDER, reuse=resume
+                )
         else:
             if config.ppo.initial_action == "reference":
                 with torch.no_grad():

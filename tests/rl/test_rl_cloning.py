@@ -109,7 +109,12 @@ def test_options_added_later_leave_earlier_rounds_readable():
     )
     assert _cloning_stamp(config, 1) != KNEEL_MPC_ROUND_0
     # Away from its old value, each added option makes rounds of their own.
-    away = {"bc.schedule": "cosine", "bc.mpc.clearance_weight": 1.0, "bc.mpc.clearance_m": 0.05}
+    away = {
+        "target_jitter_m": (1.0, 1.5, 0.0),
+        "bc.schedule": "cosine",
+        "bc.mpc.clearance_weight": 1.0,
+        "bc.mpc.clearance_m": 0.05,
+    }
     assert away.keys() == ADDED_TO_ROUNDS.keys()
     for key, value in away.items():
         other = load_train_config("kneel_mpc", {**options, key: value})
@@ -159,6 +164,31 @@ def test_the_best_fit_completes_most_then_goes_furthest_then_tracks_closest():
         checked(2, [175, 175], 2.0),
     ]
     scores = [check_score(c) for c in ranked]
+    assert scores == sorted(scores) and len(set(scores)) == len(scores)
+
+
+def test_the_best_aim_fit_meets_the_completion_share_then_aims_closest():
+    from predyn.rl.train import check_score
+
+    def checked(completed, aim):
+        return {
+            "completed": completed,
+            "episodes": 40,
+            "steps": [175] * 40,
+            "joint_error_deg": 2.0,
+            "aim_error_deg": aim,
+        }
+
+    ranked = [
+        checked(37, 0.5),  # under 95 % completed: below every fit that meets it
+        checked(37, 0.4),
+        checked(38, float("nan")),  # no first frame reached the task's end
+        checked(40, 2.0),
+        checked(38, 1.0),  # 95 %: ranked by the aim, not by one episode more
+        checked(39, 1.0),
+        checked(38, 0.6),
+    ]
+    scores = [check_score(c, "aim") for c in ranked]
     assert scores == sorted(scores) and len(set(scores)) == len(scores)
 
 
