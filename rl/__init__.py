@@ -8,6 +8,8 @@
 - :mod:`predyn.rl.train`: PPO with behaviour-cloning warm start, checkpoints, TensorBoard logs;
 - :mod:`predyn.rl.mpc`: sampling MPC on the simulator around a reference, the expert that
   :mod:`predyn.rl.cloning` (behaviour cloning, DAgger) imitates;
+- :mod:`predyn.rl.aim_correction`: the terminal aim correction through the simulator, at
+  evaluation or as the expert that teaches a policy to aim (``bc.expert: aim``);
 - :mod:`predyn.rl.evaluate`: a policy against the solver on held-out targets;
 - :mod:`predyn.rl.cli`: the ``dataset``, ``train`` and ``eval`` subcommands of ``predyn``.
 

@@ -7,8 +7,9 @@
 # training references from the first frame and 2 noisy starts. The best of the five fits is
 # kept: about 31 minutes on one core, no PPO step. On the 9 cold-solved kneel references it
 # completes 26 of those 27 episodes, joint error 2.2 deg, aim error 5.5 deg. The shipped kneel
-# policy is this recipe with the sight line observed (sight_observation: true) and seven
-# rounds, its best fit fine-tuned by PPO at a small noise (README, "Kneel policy").
+# policy starts from this recipe with the sight line observed (sight_observation: true) and
+# seven rounds, its best fit fine-tuned by PPO at a small noise, and then taught its terminal
+# aim correction on a 25-target grid (bc.expert: aim; README, "Kneel policy").
 task: kneel
 control_frequency_hz: 50
 include_unconverged: true
