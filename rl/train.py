@@ -291,24 +291,21 @@ def _cloning_stamp(config: TrainConfig, round_index: int) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-CHECK_COMPLETED_SHARE = 0.95
-"""The share of checked episodes a ``bc.expert: aim`` fit must complete to be ranked by its aim
-(:func:`check_score`): the training goal's, no fall in at least 95 % of episodes."""
-
-
 def check_score(checked: Mapping[str, Any], expert: str = "mpc") -> tuple[float, ...]:
     """How ``bc.keep: best`` ranks a fit's check (the higher, the better).
 
     Episodes completed, then steps gone in all (where none completes, the fit that goes
     furthest), then the lower mean joint error. For ``bc.expert: aim``, whose fits follow the
-    references alike and differ in how they aim: first whether at least
-    :data:`CHECK_COMPLETED_SHARE` of the episodes completed (the training goal's share), then
-    the lower aim error at the task's end, then episodes completed.
+    references alike and differ in how they aim: first whether the episodes completed in at
+    least the training goal's share (no fall in 95 %), then the lower aim error at the task's
+    end, then episodes completed.
     """
     if expert == "aim":
+        from predyn.rl.evaluate import GOALS  # evaluate imports this module
+
         aim = float(checked["aim_error_deg"])
         completed = int(checked["completed"])
-        enough = completed >= CHECK_COMPLETED_SHARE * int(checked["episodes"])
+        enough = completed >= GOALS["training_no_fall_share"] * int(checked["episodes"])
         return (int(enough), -aim if math.isfinite(aim) else -math.inf, completed)
     return (int(checked["completed"]), int(sum(checked["steps"])), -checked["joint_error_deg"])
 
