@@ -45,6 +45,10 @@ class Expert(Protocol):
     slow: bool
     """Whether an episode takes long enough to be worth a line of progress."""
 
+    corrected: bool
+    """Whether the last label is a correction of the policy's own action (``bc.corrected_weight``
+    weighs those pairs in the fit); only :class:`AimExpert`'s ever are."""
+
     def begin(self, slot: ScenarioSlot, seed: int) -> None:
         """A new episode of ``slot`` starts (its first state is there)."""
 
@@ -56,6 +60,7 @@ class ReferenceExpert:
     """The reference's own action at the step (none where the scenario has no reference)."""
 
     slow = False
+    corrected = False
 
     def begin(self, slot: ScenarioSlot, seed: int) -> None:
         """Nothing to prepare: the actions are the reference's."""
@@ -71,6 +76,7 @@ class MPCExpert:
     """A :class:`SamplingMPC` per scenario, its perturbations drawn anew every episode."""
 
     slow = True
+    corrected = False
 
     def __init__(self, config: MPCConfig) -> None:
         self.config = config
@@ -104,6 +110,7 @@ class AimExpert:
         self.actor = actor
         self.config = AimCorrection()
         self._corrections: dict[int, TerminalAim] = {}
+        self.corrected = False
 
     def begin(self, slot: ScenarioSlot, seed: int) -> None:
         """Forget the last episode's correction (the seed plays no part)."""
@@ -117,6 +124,7 @@ class AimExpert:
         """The policy's environment action now, corrected from the correction's time on."""
         correction = self._corrections[id(slot)]
         correction.update()
+        self.corrected = bool(np.any(correction.offset_rad != 0.0))
         return correction.env_action(self.actor(correction.observe()), correction.offset_rad)
 
 
@@ -132,11 +140,15 @@ class Episode:
 
 @dataclass
 class Pairs:
-    """Observations and the expert's labels (the policy's units), and the episodes played."""
+    """Observations and the expert's labels (the policy's units), and the episodes played.
+
+    ``corrected``: whether each label is a correction (:attr:`Expert.corrected`).
+    """
 
     observations: list[NDArray[np.float64]] = field(default_factory=list)
     labels: list[NDArray[np.float32]] = field(default_factory=list)
     episodes: list[Episode] = field(default_factory=list)
+    corrected: list[bool] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -146,10 +158,15 @@ class Pairs:
         self.observations += other.observations
         self.labels += other.labels
         self.episodes += other.episodes
+        self.corrected += other.corrected
 
     def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
         """Observations ``(n, obs)`` and labels ``(n, act)``."""
         return np.asarray(self.observations), np.asarray(self.labels, dtype=np.float32)
+
+    def weights(self, corrected_weight: float) -> NDArray[np.float64]:
+        """Each pair's weight in the fit: ``corrected_weight`` for a corrected label, else 1."""
+        return np.where(np.asarray(self.corrected, dtype=bool), corrected_weight, 1.0)
 
     def save(self, path: str, stamp: str) -> None:
         """Write the pairs and episodes to ``path`` (``.npz``), marked with ``stamp``."""
@@ -158,6 +175,7 @@ class Pairs:
             path,
             observations=observations,
             labels=labels,
+            corrected=np.asarray(self.corrected, dtype=bool),
             scenario=np.array([e.scenario for e in self.episodes]),
             steps=np.array([e.steps for e in self.episodes]),
             completed=np.array([e.completed for e in self.episodes]),
@@ -174,7 +192,14 @@ class Pairs:
                 Episode(str(s), int(n), bool(c))
                 for s, n, c in zip(data["scenario"], data["steps"], data["completed"], strict=True)
             ]
-            return cls(list(data["observations"]), list(data["labels"]), episodes)
+            observations = list(data["observations"])
+            # pairs written before the flag was kept: at bc.corrected_weight 1, no weight matters
+            corrected = (
+                [bool(c) for c in data["corrected"]]
+                if "corrected" in data
+                else [False] * len(observations)
+            )
+            return cls(observations, list(data["labels"]), episodes, corrected)
 
 
 def collect_pairs(
@@ -210,6 +235,7 @@ def collect_pairs(
                 break
             pairs.observations.append(np.asarray(obs, dtype=np.float64))
             pairs.labels.append(slot.policy_action(label))
+            pairs.corrected.append(expert.corrected)
             if policy is None or rng.random() < expert_share:
                 played = np.clip(label + rng.normal(0.0, noise, label.shape), -1.0, 1.0)
                 action = slot.policy_action(played.astype(np.float32))
@@ -250,15 +276,21 @@ def fit_mean(
     batch_size: int,
     seed: int,
     schedule: str = "constant",
+    weights: NDArray[np.float64] | None = None,
 ) -> float:
     """Fit the policy's mean action to ``labels`` by minibatch Adam; the last epoch's MSE.
 
     ``schedule`` (:func:`fit_step_size`): with ``cosine`` the last minibatches hardly move the
-    policy, so the fit does not end on the noise of its last few steps.
+    policy, so the fit does not end on the noise of its last few steps. ``weights``: each
+    pair's weight (``None``: all 1); a minibatch's loss, and the MSE returned, are the
+    weighted mean of the pairs' squared errors.
     """
     policy.set_training_mode(True)
     x = torch.as_tensor(observations, dtype=torch.float32)
     y = torch.as_tensor(labels, dtype=torch.float32)
+    w = torch.ones(len(x)) if weights is None else torch.as_tensor(weights, dtype=torch.float32)
+    if w.shape != (len(x),) or not bool(torch.all(w > 0)):
+        raise ValueError(f"fit_mean: weights must be {len(x)} positive numbers, one a pair")
     optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
     generator = torch.Generator().manual_seed(seed)
     steps = epochs * math.ceil(len(x) / batch_size)
@@ -266,19 +298,22 @@ def fit_mean(
     loss_value = math.nan
     for _ in range(epochs):
         order = torch.randperm(len(x), generator=generator)
-        total = 0.0
+        total = total_weight = 0.0
         for begin in range(0, len(x), batch_size):
             for group in optimizer.param_groups:
                 group["lr"] = fit_step_size(learning_rate, step, steps, schedule)
             step += 1
             index = order[begin : begin + batch_size]
             distribution = cast(DiagGaussianDistribution, policy.get_distribution(x[index]))
-            loss = torch.mean((distribution.distribution.mean - y[index]) ** 2)
+            squared = torch.mean((distribution.distribution.mean - y[index]) ** 2, dim=1)
+            weight = float(w[index].sum())
+            loss = torch.sum(w[index] * squared) / weight
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-            total += float(loss.detach()) * len(index)
-        loss_value = total / len(x)
+            total += float(loss.detach()) * weight
+            total_weight += weight
+        loss_value = total / total_weight
     policy.set_training_mode(False)
     return loss_value
 

@@ -148,6 +148,10 @@ class BCConfig:
     the same pairs, 24-25 after cosine ones; docs/policies.md)."""
     batch_size: int = 256
     """Minibatch size of the cloning."""
+    corrected_weight: float = 1.0
+    """With ``expert: aim``, the weight in the fit of the pairs whose label is corrected (from
+    the correction's start to the task's end, about a tenth of the kneel's pairs; the others
+    are the policy's own actions and weigh 1)."""
     check_noisy_starts: int | None = None
     """After each fit, play the policy on every training reference from its first frame and
     from this many noisy starts (the environments' start noise, seeds 1..N), as ``predyn eval
@@ -414,6 +418,14 @@ def _check(config: TrainConfig) -> TrainConfig:
             raise InvalidTrainConfig(
                 f"target_jitter_m: {config.target_jitter_m} is not allowed; use distances >= 0 m"
             )
+    if not (bc.corrected_weight > 0.0 and math.isfinite(bc.corrected_weight)):
+        raise InvalidTrainConfig(
+            f"bc.corrected_weight: {bc.corrected_weight} is not allowed; use a weight > 0"
+        )
+    if bc.corrected_weight != 1.0 and bc.expert != "aim":
+        raise InvalidTrainConfig(
+            "bc.corrected_weight: only bc.expert: aim corrects its labels; set bc.expert: aim"
+        )
     if not 0.0 <= bc.expert_share <= 1.0:
         raise InvalidTrainConfig(
             f"bc.expert_share: {bc.expert_share} is not allowed; use a share in [0, 1]"

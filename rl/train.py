@@ -262,6 +262,7 @@ ADDED_TO_ROUNDS: Mapping[str, Any] = {
     "bc.schedule": "constant",
     "bc.mpc.clearance_weight": 0.0,
     "bc.mpc.clearance_m": 0.03,
+    "bc.corrected_weight": 1.0,
 }
 """Options the rounds depend on that were added after rounds had been written, each with the
 value at which the cloning does what it did before the option existed. At that value an option
@@ -392,7 +393,7 @@ def behaviour_cloning(
         observations, labels = pairs.arrays()
         loss_value = fit_mean(
             model.policy, observations, labels, bc.epochs, bc.learning_rate, bc.batch_size,
-            config.seed + r, bc.schedule,
+            config.seed + r, bc.schedule, pairs.weights(bc.corrected_weight),
         )
         figures = {
             "round": r,

@@ -89,6 +89,8 @@ def test_the_experts_labels_are_the_policy_with_its_correction(tiny_run, trainin
     while True:
         own = actor(obs)
         label = slot.policy_action(expert.act(slot))
+        # the corrected labels, which bc.corrected_weight weighs, are those from its start on
+        assert expert.corrected == (u.step_count >= correction.start_step)
         if u.step_count < correction.start_step:
             assert np.array_equal(label, own)
         else:
@@ -104,3 +106,42 @@ def test_the_experts_labels_are_the_policy_with_its_correction(tiny_run, trainin
     assert corrected_steps > 0
     assert aim_at_end == pytest.approx(solve["predicted_aim_deg"][-1], abs=1e-6)
     env.close()
+
+
+@pytest.mark.slow
+def test_a_round_keeps_which_labels_it_corrected(tmp_path, tiny_run, training_reference):
+    """In every episode of a round the corrected labels, which ``bc.corrected_weight`` weighs
+    in the fit, are the steps from the correction's start to the episode's end, as written
+    in the round's pairs."""
+    from predyn.rl.cloning import Pairs
+    from predyn.rl.train import CLONING_FOLDER, _cloning_stamp, train
+
+    config = tiny_config(
+        training_reference,
+        total_timesteps=0,
+        init_policy=str(tiny_run.policy),
+        reference_state_init=False,
+        bc={
+            "expert": "aim", "episodes": 3, "rounds": 1, "epochs": 2, "expert_share": 1.0,
+            "action_noise": 0.0, "corrected_weight": 4.0,
+        },
+    )
+    result = train(config, tmp_path / "run", progress=lambda _: None)
+    assert result.behaviour_cloning is not None
+    assert all(math.isfinite(r["final_mse"]) for r in result.behaviour_cloning["rounds"])
+    starts = set()
+    for r in (0, 1):
+        path = tmp_path / "run" / CLONING_FOLDER / f"round_{r}.npz"
+        pairs = Pairs.load(str(path), _cloning_stamp(config, r))
+        assert pairs is not None and len(pairs.episodes) == 3
+        begin = 0
+        for episode in pairs.episodes:
+            flags = pairs.corrected[begin : begin + episode.steps]
+            begin += episode.steps
+            first = flags.index(True) if True in flags else len(flags)
+            assert flags == [False] * first + [True] * (len(flags) - first)
+            if episode.completed:
+                assert 0 < first < len(flags)
+                starts.add(first)
+        assert begin == len(pairs)
+    assert len(starts) == 1  # the same step in every completed episode of the task

@@ -81,6 +81,7 @@ def test_pairs_are_read_back_only_with_their_stamp(tmp_path):
         list(rng.normal(size=(3, 5))),
         list(rng.normal(size=(3, 2)).astype(np.float32)),
         [Episode("0001", 3, False)],
+        [False] * 3,
     )
     path = str(tmp_path / "round_0.npz")
     pairs.save(path, "abc")
@@ -88,7 +89,19 @@ def test_pairs_are_read_back_only_with_their_stamp(tmp_path):
     assert again is not None and again.episodes == pairs.episodes
     np.testing.assert_array_equal(again.arrays()[0], pairs.arrays()[0])
     np.testing.assert_array_equal(again.arrays()[1], pairs.arrays()[1])
+    assert again.corrected == [False] * 3
     assert Pairs.load(path, "other") is None
+    pairs.corrected = [False, True, True]
+    pairs.save(path, "abc")
+    again = Pairs.load(path, "abc")
+    assert again is not None and again.corrected == [False, True, True]
+    np.testing.assert_array_equal(again.weights(4.0), [1.0, 4.0, 4.0])
+    # a round written before the flags were kept reads back with none corrected
+    with np.load(path) as data:
+        old = {k: data[k] for k in data.files if k != "corrected"}
+    np.savez_compressed(path, **old)
+    again = Pairs.load(path, "abc")
+    assert again is not None and again.corrected == [False] * 3
 
 
 # The stamp of round 0 of `predyn train kneel --config kneel_mpc --references
@@ -96,7 +109,7 @@ def test_pairs_are_read_back_only_with_their_stamp(tmp_path):
 KNEEL_MPC_ROUND_0 = "3528d41fe7d9a4463cfdac0e20526d11f91a3b018c705da68b78c54f1d47eab8"
 
 
-def test_options_added_later_leave_earlier_rounds_readable():
+def test_options_added_later_leave_earlier_rounds_readable(tmp_path):
     from predyn.rl.train import ADDED_TO_ROUNDS, _cloning_stamp
 
     options = {"references": ["results/kneel_level"]}
@@ -114,11 +127,19 @@ def test_options_added_later_leave_earlier_rounds_readable():
         "bc.schedule": "cosine",
         "bc.mpc.clearance_weight": 1.0,
         "bc.mpc.clearance_m": 0.05,
+        "bc.corrected_weight": 3.0,
     }
     assert away.keys() == ADDED_TO_ROUNDS.keys()
+    policy = tmp_path / "policy.zip"
+    policy.write_bytes(b"")
+    aim = {"bc.expert": "aim", "init_policy": str(policy), "reference_state_init": False}
     for key, value in away.items():
-        other = load_train_config("kneel_mpc", {**options, key: value})
-        assert _cloning_stamp(other, 0) != KNEEL_MPC_ROUND_0, key
+        # only the aim expert weighs its corrected labels
+        base = {**options, **(aim if key == "bc.corrected_weight" else {})}
+        before = _cloning_stamp(load_train_config("kneel_mpc", base), 0)
+        assert key == "bc.corrected_weight" or before == KNEEL_MPC_ROUND_0
+        other = load_train_config("kneel_mpc", {**base, key: value})
+        assert _cloning_stamp(other, 0) != before, key
 
 
 def test_bad_cloning_options_are_refused():
@@ -145,6 +166,10 @@ def test_bad_cloning_options_are_refused():
         load_train_config("aim", {**references, "bc.check_noisy_starts": -1})
     with pytest.raises(InvalidTrainConfig, match="bc.expert: the MPC corrects"):
         load_train_config("aim", {"bc.expert": "mpc"})
+    with pytest.raises(InvalidTrainConfig, match="bc.corrected_weight: 0.0 is not allowed"):
+        load_train_config("aim", {**references, "bc.corrected_weight": 0.0})
+    with pytest.raises(InvalidTrainConfig, match="only bc.expert: aim corrects"):
+        load_train_config("aim", {**references, "bc.expert": "mpc", "bc.corrected_weight": 2.0})
     config = load_train_config("aim", {**references, "bc.mpc.temperature": None})
     assert config.bc.mpc.temperature is None and config.bc.mpc.samples == 32
 
@@ -220,6 +245,36 @@ def test_a_cosine_fit_does_not_end_on_its_last_minibatches(training_reference):
         spread[schedule] = float(np.mean((means[0] - means[1]) ** 2))
     env.close()
     assert spread["cosine"] < 0.5 * spread["constant"]
+
+
+def test_a_weighted_fit_finds_the_weighted_least_squares_action(training_reference):
+    """Pairs with one observation and two labels: the fitted mean action is the labels' mean
+    weighted as the pairs are, the closed form of weighted least squares."""
+    from stable_baselines3 import PPO
+
+    from predyn.rl.cloning import fit_mean
+
+    env = _env(training_reference)
+    obs, _ = env.reset(seed=0)
+    model = PPO("MlpPolicy", env, seed=0, device="cpu")
+    start = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    size = env.action_space.shape[0]
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(-0.5, 0.5, (2, size)).astype(np.float32)
+    observations = np.repeat(obs[None], 8, axis=0)
+    labels = np.asarray([a] * 4 + [b] * 4)
+    for weight in (1.0, 3.0, 0.25):
+        model.policy.load_state_dict(start)
+        weights = np.asarray([weight] * 4 + [1.0] * 4)
+        loss = fit_mean(model.policy, observations, labels, 300, 1e-2, 8, 0, "cosine", weights)
+        fitted = model.policy.predict(obs, deterministic=True)[0]
+        expected = (weight * a + b) / (weight + 1.0)
+        np.testing.assert_allclose(fitted, expected, atol=2e-3)
+        spread = float(np.mean((a - b) ** 2)) * weight / (weight + 1.0) ** 2
+        assert loss == pytest.approx(spread, rel=0.05)
+    with pytest.raises(ValueError, match="8 positive numbers"):
+        fit_mean(model.policy, observations, labels, 1, 1e-3, 8, 0, weights=np.zeros(8))
+    env.close()
 
 
 def test_the_check_of_a_fit_plays_the_episodes_of_predyn_eval(tmp_path, training_reference):
