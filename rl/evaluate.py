@@ -452,6 +452,70 @@ def training_samples(meta: dict[str, Any]) -> list[DatasetSample] | None:
         return None
 
 
+REFERENCE_EFFORT_RTOL = 1e-3
+"""How far apart, relatively, a training reference's effort may be from the one the policy was
+trained on and still count as the same motion. A solve converges to 1e-6 of its scaled
+objective; on the kneel grid, two local optima of the same targets were 6.6 % apart."""
+
+
+def training_reference_record(samples: Sequence[DatasetSample]) -> list[dict[str, Any]]:
+    """Each training reference's path and its solve's dynamic effort, for ``policy.json``.
+
+    By them :func:`training_reference_mismatch` knows the references again.
+    """
+    return [{"reference": str(s.reference), "effort": s.report.get("effort")} for s in samples]
+
+
+def training_reference_mismatch(
+    meta: dict[str, Any], trained: Sequence[DatasetSample] | None
+) -> str | None:
+    """Why the training references at hand are not the motions the policy was trained on.
+
+    ``None``: they are, or nothing tells. The reference problems are not convex: solved again
+    (on another machine, say), a target's solve may end at another local optimum, and a policy
+    trained on one motion then plays another's first frame and, with ``residual_rad``,
+    corrects another's actions. A policy written by
+    ``predyn train`` keeps each reference's effort (:func:`training_reference_record`); for an
+    older one, the mean solver effort of its recorded evaluation on its training references
+    stands in.
+    """
+    if not trained:
+        return None
+    at_hand = {str(s.reference): s.report.get("effort") for s in trained}
+    pairs: list[tuple[float, float]] = []
+    for kept in meta.get("training_references") or []:
+        now = at_hand.get(str(kept.get("reference")))
+        if now is not None and kept.get("effort") is not None:
+            pairs.append((float(kept["effort"]), float(now)))
+    if not pairs:
+        recorded = meta.get("evaluation", {}).get("training", {})
+        effort = recorded.get("solver", {}).get("effort")
+        efforts = [e for e in at_hand.values() if e is not None]
+        if recorded.get("references_are") != "training" or effort is None or not efforts:
+            return None
+        if len(efforts) != recorded.get("targets", len(efforts)):
+            return None
+        pairs = [(float(effort), float(np.mean(efforts)))]
+        what = f"their mean effort is {pairs[0][1]:,.0f}, where it was {pairs[0][0]:,.0f}"
+    else:
+        worst = max(pairs, key=lambda p: abs(p[1] - p[0]) / abs(p[0]))
+        what = (
+            f"{sum(abs(n - k) > REFERENCE_EFFORT_RTOL * abs(k) for k, n in pairs)} of "
+            f"{len(pairs)} have another effort (up to {worst[1]:,.0f} where it was "
+            f"{worst[0]:,.0f})"
+        )
+    gap = max(abs(n - k) / abs(k) for k, n in pairs)
+    if gap <= REFERENCE_EFFORT_RTOL:
+        return None
+    return (
+        f"these are not the training references the policy was trained on: {what}, "
+        f"{100 * gap:.1f} % apart. Solved again, the problems ended at other local optima; "
+        "the policy plays these motions' first frames"
+        + (" and corrects their actions" if float(meta.get("residual_rad", 0.0)) else "")
+        + ", so what it does on them is not what it was trained to do"
+    )
+
+
 def _completed_ratios(rows: Sequence[dict[str, Any]]) -> tuple[float, float, float]:
     """Effort ratio and the two speed-ups over the targets whose episode completed.
 
@@ -724,6 +788,9 @@ def evaluate(
             + ("" if include_unconverged else " (converged ones only; see --include-unconverged)")
         )
     trained = training_samples(meta)
+    mismatch = training_reference_mismatch(meta, trained)
+    if mismatch is not None:
+        progress(f"warning: {mismatch}")
     if trained is None:
         kind = "unknown"
     else:
@@ -837,6 +904,7 @@ def evaluate(
         "task": task,
         "start": start,
         "references_are": kind,
+        "training_references_differ": mismatch,
         "aim_correction": None if aim_correction is None else aim_correction.summary(),
         "targets": rows,
         "mean": means,
@@ -860,6 +928,8 @@ def evaluate(
     for line in _table(rows, means).splitlines():
         progress(line)
     progress(f"these are {kind} references (the policy's .json lists its training references)")
+    if mismatch is not None:
+        progress(f"warning: {mismatch}")
     for name, goal in result["goals"].items():
         verdict = "met" if goal["met"] else "not met"
         if not goal["applies"]:

@@ -760,6 +760,12 @@ def train(
         "behaviour_cloning": bc_figures,
         "scenarios": [s.label for s in scenarios],
     }
+    if config.references:
+        from predyn.rl.evaluate import training_reference_record  # evaluate imports this module
+
+        meta["training_references"] = training_reference_record(
+            list(reference_samples(config.references, config.include_unconverged))
+        )
     (out / POLICY_META).write_text(json.dumps(meta, indent=2))
     vec.close()
     progress(

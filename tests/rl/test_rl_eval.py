@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+from pathlib import Path
 
 import pytest
 
-from predyn.rl.evaluate import FIGURES, InvalidEvaluation, evaluate
+from predyn.rl.dataset import DatasetSample
+from predyn.rl.evaluate import (
+    FIGURES,
+    InvalidEvaluation,
+    evaluate,
+    training_reference_mismatch,
+    training_reference_record,
+)
 
 
 @pytest.mark.slow
@@ -17,6 +26,8 @@ def test_eval_writes_every_figure_for_policy_and_solver(tmp_path, tiny_run, held
     written = json.loads((tmp_path / "eval.json").read_text())
     assert written["task"] == "aim" and len(written["targets"]) == 1
     assert written["references_are"] == "held-out"
+    assert written["training_references_differ"] is None
+    assert not any(line.startswith("warning") for line in lines)
     row = written["targets"][0]
     assert row["target"] == [10.0, 1.0, 1.45]
     for who in ("policy", "solver"):
@@ -133,6 +144,65 @@ def test_noisy_starts_count_their_episodes_and_perturb_the_start(
     ):
         with pytest.raises(InvalidEvaluation, match=words):
             evaluate(tiny_run.policy, [training_reference], tmp_path, **bad)
+
+
+def _sample(name: str, effort: float | None) -> DatasetSample:
+    return DatasetSample(name, (10.0, 0.0, 1.0), "santos", Path(name), {"effort": effort})
+
+
+def test_references_solved_to_another_optimum_are_told_from_the_trained_ones():
+    trained = [_sample("a/reference.npz", 100.0), _sample("b/reference.npz", 200.0)]
+    meta = {"residual_rad": 0.3, "training_references": training_reference_record(trained)}
+    assert meta["training_references"] == [
+        {"reference": "a/reference.npz", "effort": 100.0},
+        {"reference": "b/reference.npz", "effort": 200.0},
+    ]
+    assert training_reference_mismatch(meta, trained) is None
+    assert training_reference_mismatch(meta, None) is None
+    # within the tolerance a solve converges to, the same motion
+    close = [_sample("a/reference.npz", 100.0 * (1 + 1e-4)), trained[1]]
+    assert training_reference_mismatch(meta, close) is None
+    other = [trained[0], _sample("b/reference.npz", 213.0)]
+    why = training_reference_mismatch(meta, other)
+    assert why is not None and "1 of 2 have another effort" in why and "6.5 % apart" in why
+    assert "corrects their actions" in why
+    assert "corrects" not in str(training_reference_mismatch({**meta, "residual_rad": 0}, other))
+    # a policy from before the record: its evaluation's mean solver effort on the references
+    older = {
+        "evaluation": {
+            "training": {"references_are": "training", "targets": 2, "solver": {"effort": 150.0}}
+        }
+    }
+    assert training_reference_mismatch(older, trained) is None
+    why = training_reference_mismatch(older, other)
+    assert why is not None and "mean effort is 156, where it was 150" in why
+    # another number of references than evaluated, or no efforts: nothing tells
+    assert training_reference_mismatch(older, other[:1]) is None
+    assert training_reference_mismatch(older, [_sample("a/reference.npz", None)]) is None
+    assert training_reference_mismatch({}, other) is None
+
+
+@pytest.mark.slow
+def test_eval_warns_when_the_training_references_are_other_motions(
+    tmp_path, tiny_run, training_reference
+):
+    meta = json.loads(Path(tiny_run.policy).with_name("policy.json").read_text())
+    (kept,) = meta["training_references"]
+    report = json.loads(Path(training_reference).with_name("report.json").read_text())
+    assert kept == {"reference": training_reference, "effort": report["effort"]}
+    kept["effort"] *= 1.1
+    folder = tmp_path / "policy"
+    folder.mkdir()
+    shutil.copy(tiny_run.policy, folder / "policy.zip")
+    (folder / "policy.json").write_text(json.dumps(meta))
+    lines: list[str] = []
+    result = evaluate(
+        folder / "policy.zip", [training_reference], tmp_path / "eval", record=False,
+        progress=lines.append,
+    )
+    why = result["training_references_differ"]
+    assert why is not None and "9.1 % apart" in why
+    assert [line for line in lines if line.startswith("warning")] == [f"warning: {why}"] * 2
 
 
 def test_effort_ratio_and_speedup_count_the_completed_targets_only():
