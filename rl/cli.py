@@ -157,6 +157,20 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_warm_starts(args: argparse.Namespace) -> int:
+    from predyn.rl.dataset import InvalidDataset, copy_warm_starts
+
+    try:
+        copied = copy_warm_starts(args.dataset, args.out)
+    except InvalidDataset as err:
+        return _error("warm-starts", err)
+    print(
+        f"{copied} solution(s) of {args.dataset} in {args.out}; predyn dataset with the "
+        f"dataset's plan and --warm-from {args.out} solves each from its own optimum"
+    )
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from predyn.envs.env_config import InvalidEnvOption
     from predyn.envs.human.avatar import InvalidAvatar
@@ -350,6 +364,19 @@ def add_subcommands(subparsers: Any) -> None:
         "'local' to start Ray on this machine (default: no Ray, one solve at a time here)",
     )
     p.set_defaults(func=_cmd_dataset)
+
+    p = subparsers.add_parser(
+        "warm-starts",
+        help="copy a dataset's solutions without its motions, to solve it again from them",
+        description="Copy a dataset's manifest and its converged samples' reports and "
+        "solutions (the decision vectors and multipliers; not the motions, about a seventh of "
+        "the space) to a new folder. predyn dataset with the same plan and --warm-from that "
+        "folder starts each sample at its own optimum, so it solves the same references "
+        "again where a cold solve might end at another local optimum.",
+    )
+    p.add_argument("dataset", help="dataset folder (predyn dataset's --out)")
+    p.add_argument("--out", required=True, help="new folder for the copy")
+    p.set_defaults(func=_cmd_warm_starts)
 
     p = subparsers.add_parser(
         "train",

@@ -9,6 +9,9 @@ A dataset is a folder::
         report.json          the solver's report (``predyn solve``'s) plus ``wall_seconds``
         solution.npz         the decision vector and multipliers, to warm-start neighbours
 
+:func:`copy_warm_starts` copies a dataset without its motions: the manifest, reports and
+solutions from which the same dataset is solved again, each sample from its own optimum.
+
 A sample's folder is written as ``0000.partial`` and renamed when complete, so rerunning the
 same command skips the finished samples and redoes one that was interrupted. Each solve is
 warm-started from the nearest solved sample of the same avatar (seed sec. 5.14: neighbouring
@@ -557,6 +560,34 @@ def _sample_status(report: dict[str, Any]) -> dict[str, Any]:
         "wall_seconds": report.get("wall_seconds"),
         "warm_from": report.get("warm_from"),
     }
+
+
+def copy_warm_starts(dataset: str | Path, out: str | Path) -> int:
+    """Copy a dataset's manifest, and its converged samples' reports and solutions, to ``out``.
+
+    Returns the number of samples copied. The motions are left out: the copy is what
+    ``warm_from`` reads, in about a seventh of the space (the kneel: 89 kB a sample against
+    700 kB). A dataset of the same plan built from it warm-starts each sample at its own
+    optimum, multipliers and all, where a cold solve's long search can end at another local
+    optimum on another machine: the way a policy's training references are kept with it.
+
+    Raises:
+        InvalidDataset: ``dataset`` is no dataset folder, or ``out`` exists and is not empty.
+    """
+    source, target = Path(dataset), Path(out)
+    if not (source / MANIFEST).exists():
+        raise InvalidDataset(f"{source} is not a dataset folder (no {MANIFEST})")
+    if target.exists() and any(target.iterdir()):
+        raise InvalidDataset(f"{target} is not empty; give a new folder")
+    solutions = _solutions(source, _finished(source))
+    for key, path in solutions.items():
+        folder = target / SAMPLES / key
+        folder.mkdir(parents=True)
+        shutil.copyfile(path, folder / "solution.npz")
+        shutil.copyfile(path.with_name("report.json"), folder / "report.json")
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(source / MANIFEST, target / MANIFEST)
+    return len(solutions)
 
 
 def load_dataset(folder: str | Path, include_unconverged: bool = False) -> list[DatasetSample]:

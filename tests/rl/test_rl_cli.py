@@ -13,7 +13,7 @@ from predyn.rl.cli import dataset_solver_options
 from predyn.rl.dataset import SOLVER_OPTIONS
 
 
-@pytest.mark.parametrize("command", ["dataset", "train", "eval"])
+@pytest.mark.parametrize("command", ["dataset", "warm-starts", "train", "eval"])
 def test_help(command):
     result = subprocess.run(
         [sys.executable, "-m", "predyn", command, "--help"],

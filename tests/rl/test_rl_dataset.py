@@ -15,10 +15,12 @@ from predyn.optim.problem import SolverConfig
 from predyn.rl.dataset import (
     InvalidDataset,
     build_dataset,
+    copy_warm_starts,
     grid_targets,
     load_dataset,
     plan_samples,
 )
+from predyn.rl.evaluate import REFERENCE_EFFORT_RTOL
 
 QUICK_SOLVER = {"n_nodes": 3, "n_control": 4, "max_iter": 15}
 """A real but tiny solve: 15 IPOPT iterations (it stops unconverged, in about 8 s)."""
@@ -109,6 +111,46 @@ def test_another_dataset_warm_starts_this_one(aim_dataset, tmp_path):
     first = load_dataset(aim_dataset)[0]
     assert sample.report["iterations"] < first.report["iterations"]  # the cold one's
     assert not any("cold start" in line for line in lines)
+
+
+def test_a_dataset_is_solved_again_from_its_warm_starts(aim_dataset, tmp_path):
+    """The copy holds the solutions and reports, not the motions; the same plan solved from it
+    starts each sample at its own optimum and ends there, in fewer iterations than the warm
+    start from a neighbour took."""
+    from conftest import COARSE_SOLVER, TWO_TARGETS
+
+    copy = tmp_path / "kept"
+    assert copy_warm_starts(aim_dataset, copy) == 2
+    for key in ("0000", "0001"):
+        assert sorted(p.name for p in (copy / "samples" / key).iterdir()) == [
+            "report.json",
+            "solution.npz",
+        ]
+    assert load_dataset(copy) == []  # no motions: not references to train on
+    with pytest.raises(InvalidDataset, match="is not empty"):
+        copy_warm_starts(aim_dataset, copy)
+    with pytest.raises(InvalidDataset, match="not a dataset folder"):
+        copy_warm_starts(tmp_path / "nothing", tmp_path / "copy2")
+    plan = plan_samples(TWO_TARGETS[0], TWO_TARGETS[1], grid=(1, 2, 1))
+    lines: list[str] = []
+    result = build_dataset(
+        tmp_path / "again", "aim", plan, COARSE_SOLVER, progress=lines.append, warm_from=[copy]
+    )
+    assert result.converged == 2, lines
+    before = {s.id: s for s in load_dataset(aim_dataset)}
+    iterations = []
+    for sample in load_dataset(tmp_path / "again"):
+        old = before[sample.id]
+        assert sample.report["warm_from"] == f"kept/{sample.id}"
+        # the same optimum, to the solver's tolerance (REFERENCE_EFFORT_RTOL is eval's test)
+        assert sample.report["objective"] == pytest.approx(old.report["objective"], rel=1e-5)
+        assert sample.report["effort"] == pytest.approx(
+            old.report["effort"], rel=REFERENCE_EFFORT_RTOL
+        )
+        again, first = load_reference(sample.reference), load_reference(old.reference)
+        np.testing.assert_allclose(again.qpos, first.qpos, atol=5e-3)  # 0.3 deg, 1.2e-3 seen
+        iterations.append(sample.report["iterations"])
+    assert iterations[0] < before["0000"].report["iterations"] / 5  # the cold solve's
 
 
 class Interrupt(KeyboardInterrupt):
