@@ -703,19 +703,15 @@ def train(
             model.policy.load_state_dict(start_from.policy.state_dict())
             with torch.no_grad():
                 cast(torch.Tensor, model.policy.log_std).fill_(p.log_std_init)
-            if config.bc.expert == "aim" and config.bc.episodes > 0:
-                bc_figures = behaviour_cloning(
-                    model, config, scenarios, progress, out / CLONING_FOLDER, reuse=resume
-                )
-        else:
-            if config.ppo.initial_action == "reference":
-                with torch.no_grad():
-                    action_net = cast(nn.Linear, model.policy.action_net)
-                    action_net.bias.copy_(torch.as_tensor(initial_action))
-            if config.bc.episodes > 0:
-                bc_figures = behaviour_cloning(
-                    model, config, scenarios, progress, out / CLONING_FOLDER, reuse=resume
-                )
+        elif config.ppo.initial_action == "reference":
+            with torch.no_grad():
+                action_net = cast(nn.Linear, model.policy.action_net)
+                action_net.bias.copy_(torch.as_tensor(initial_action))
+        # a trained policy is cloned again only to teach it its own aim correction
+        if config.bc.episodes > 0 and (start_from is None or config.bc.expert == "aim"):
+            bc_figures = behaviour_cloning(
+                model, config, scenarios, progress, out / CLONING_FOLDER, reuse=resume
+            )
     remaining = config.total_timesteps - model.num_timesteps
     log = EpisodeLog(out / "episodes.csv", progress, every=max(config.total_timesteps // 10, 1))
     start = time.perf_counter()
