@@ -482,12 +482,14 @@ def training_reference_mismatch(
     if not trained:
         return None
     at_hand = {str(s.reference): s.report.get("effort") for s in trained}
-    pairs: list[tuple[float, float]] = []
-    for kept in meta.get("training_references") or []:
-        now = at_hand.get(str(kept.get("reference")))
-        if now is not None and kept.get("effort") is not None:
-            pairs.append((float(kept["effort"]), float(now)))
-    if not pairs:
+    # (effort trained on, effort at hand) per reference, or of their means for an older policy
+    pairs = [
+        (float(kept["effort"]), float(at_hand[str(kept.get("reference"))]))
+        for kept in meta.get("training_references") or []
+        if kept.get("effort") is not None and at_hand.get(str(kept.get("reference"))) is not None
+    ]
+    per_reference = bool(pairs)
+    if not per_reference:
         recorded = meta.get("evaluation", {}).get("training", {})
         effort = recorded.get("solver", {}).get("effort")
         efforts = [e for e in at_hand.values() if e is not None]
@@ -496,17 +498,18 @@ def training_reference_mismatch(
         if len(efforts) != recorded.get("targets", len(efforts)):
             return None
         pairs = [(float(effort), float(np.mean(efforts)))]
-        what = f"their mean effort is {pairs[0][1]:,.0f}, where it was {pairs[0][0]:,.0f}"
-    else:
-        worst = max(pairs, key=lambda p: abs(p[1] - p[0]) / abs(p[0]))
-        what = (
-            f"{sum(abs(n - k) > REFERENCE_EFFORT_RTOL * abs(k) for k, n in pairs)} of "
-            f"{len(pairs)} have another effort (up to {worst[1]:,.0f} where it was "
-            f"{worst[0]:,.0f})"
-        )
-    gap = max(abs(n - k) / abs(k) for k, n in pairs)
+    gaps = [abs(now - kept) / abs(kept) for kept, now in pairs]
+    worst = int(np.argmax(gaps))
+    gap = gaps[worst]
     if gap <= REFERENCE_EFFORT_RTOL:
         return None
+    kept, now = pairs[worst]
+    if per_reference:
+        off = sum(g > REFERENCE_EFFORT_RTOL for g in gaps)
+        what = f"{off} of {len(pairs)} have another effort (up to {now:,.0f} where it was "
+        what += f"{kept:,.0f})"
+    else:
+        what = f"their mean effort is {now:,.0f}, where it was {kept:,.0f}"
     return (
         f"these are not the training references the policy was trained on: {what}, "
         f"{100 * gap:.1f} % apart. Solved again, the problems ended at other local optima; "
