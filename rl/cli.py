@@ -144,6 +144,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
             args.address,
             progress=print,
             warm_from=args.warm_from or (),
+            guess=args.guess,
         )
     except InvalidDataset as err:
         return _error("dataset", err)
@@ -302,6 +303,14 @@ def add_subcommands(subparsers: Any) -> None:
         metavar="DATASET",
         help="other datasets of this task and solver options whose solved samples warm-start "
         "this one's too (e.g. a held-out set from the training grid: no cold solve)",
+    )
+    p.add_argument(
+        "--guess",
+        metavar="DIR",
+        help="start the cold samples from an earlier solve's motion and wrenches: the "
+        "solution.npz in DIR (predyn solve --out DIR) of this task on the same grid, under "
+        "other options (e.g. without --interval-points: a cheaper solve, and a better start "
+        "for one with them); default: inverse-kinematics postures",
     )
     p.add_argument(
         "--interval-points",

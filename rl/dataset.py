@@ -16,7 +16,8 @@ A sample's folder is written as ``0000.partial`` and renamed when complete, so r
 same command skips the finished samples and redoes one that was interrupted. Each solve is
 warm-started from the nearest solved sample of the same avatar (seed sec. 5.14: neighbouring
 targets have neighbouring optima); the first solve of an avatar starts from the
-inverse-kinematics guess, from the sample nearest the middle of the box. ``warm_from`` adds
+inverse-kinematics guess (or from ``guess``, an earlier solve's motion and wrenches), from the
+sample nearest the middle of the box. ``warm_from`` adds
 the solved samples of other datasets of the same task and solver options as neighbours (a
 held-out set warm-started from the training grid: no cold solve).
 
@@ -163,15 +164,19 @@ def solve_sample(
     solver_options: dict[str, Any],
     warm: bytes | None = None,
     progress: Callable[[str], object] = lambda _: None,
+    guess: bytes | None = None,
 ) -> dict[str, Any]:
     """Solve one sample; returns ``status`` and, when solved, the files' bytes.
 
-    Runs anywhere (this process or a Ray worker): inputs and outputs are plain data.
+    ``warm``: a neighbour's ``solution.npz`` (its motion and multipliers); else ``guess``: an
+    earlier solve's (its motion and wrenches alone, :func:`predyn.optim.predict.predict`'s
+    ``guesses``); else the inverse-kinematics guess. Runs anywhere (this process or a Ray
+    worker): inputs and outputs are plain data.
     """
     from predyn.envs.human.avatar import load_avatar
     from predyn.envs.human.model import HumanModel
     from predyn.optim.export import to_reference
-    from predyn.optim.predict import Prediction, UnreachableTarget, predict
+    from predyn.optim.predict import InvalidGuess, Prediction, UnreachableTarget, predict
     from predyn.optim.problem import SolverConfig
     from predyn.optim.solve import load_solution, solution_bytes
 
@@ -191,11 +196,14 @@ def solve_sample(
             progress=progress,
             warm=warm_start,
             solvers=_SOLVERS,
+            guesses=[load_solution(guess)] if warm is None and guess is not None else (),
         )
         while len(_SOLVERS) > SOLVER_CACHE_SIZE:
             _SOLVERS.pop(next(iter(_SOLVERS)))  # the least recently used
     except UnreachableTarget as err:
         return {"status": "unreachable", "error": str(err)}
+    except InvalidGuess as err:
+        return {"status": "invalid_guess", "error": str(err)}
     report = dict(prediction.report)
     report["wall_seconds"] = time.perf_counter() - start
     report["warm_start"] = warm is not None
@@ -233,9 +241,9 @@ class _LocalRunner:
 
     def next(self) -> tuple[str, dict[str, Any]]:
         key, args = self._queue.pop(0)
-        task, target, avatar, options, warm = args
+        task, target, avatar, options, warm, guess = args
         return key, solve_sample(
-            task, target, avatar, options, warm, lambda line: self._progress(f"    {line}")
+            task, target, avatar, options, warm, lambda line: self._progress(f"    {line}"), guess
         )
 
     def close(self) -> None:
@@ -273,7 +281,8 @@ class _RayRunner:
         progress(f"Ray cluster: {cpus} CPUs, {cpus_per_solve} per solve, {self.slots} at once")
 
     def submit(self, key: str, args: tuple[Any, ...]) -> None:
-        self._pending[self._remote.remote(*args)] = key
+        task, target, avatar, options, warm, guess = args
+        self._pending[self._remote.remote(task, target, avatar, options, warm, guess=guess)] = key
 
     def next(self) -> tuple[str, dict[str, Any]]:
         ready, _ = self._ray.wait(list(self._pending), num_returns=1)
@@ -425,13 +434,18 @@ def build_dataset(
     address: str | None = None,
     progress: Callable[[str], object] = print,
     warm_from: Sequence[str | Path] = (),
+    guess: str | Path | None = None,
 ) -> DatasetResult:
     """Solve every sample of ``plan`` not yet finished in ``out``; see the module docstring.
 
+    ``guess``: a folder with an earlier solve's ``solution.npz`` (``predyn solve --out``'s) of
+    this task on the same grid, under other options (without the interval points, say): the
+    cold samples start from its motion and wrenches instead of inverse-kinematics postures.
+
     Raises:
         InvalidDataset: a task without a solver, an unknown solver option, a folder that
-            holds a dataset of another plan, or a ``warm_from`` folder that is no dataset of
-            this task and these solver options.
+            holds a dataset of another plan, a ``warm_from`` folder that is no dataset of
+            this task and these solver options, or a ``guess`` folder without a solution.
     """
     if task not in SOLVED_TASKS:
         raise InvalidDataset(
@@ -445,6 +459,7 @@ def build_dataset(
             f"solver options {unknown} are not allowed; allowed: {', '.join(SOLVER_OPTIONS)}"
         )
     options.setdefault("print_level", 0)
+    guess_bytes = None if guess is None else _guess_bytes(Path(guess))
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     manifest = _manifest(task, options, plan)
@@ -496,13 +511,24 @@ def build_dataset(
                 pending.remove(sample)
                 warm = None if source is None else solutions[source].read_bytes()
                 running[sample.id] = source
+                if source is not None:
+                    start_from = f"warm start from {source}"
+                else:
+                    start_from = "cold start" + ("" if guess is None else f" from {guess}")
                 progress(
                     f"sample {sample.id}: target {list(sample.target)} m, {sample.avatar}, "
-                    + ("cold start" if source is None else f"warm start from {source}")
+                    + start_from
                 )
-                runner.submit(sample.id, (task, sample.target, sample.avatar, options, warm))
+                runner.submit(
+                    sample.id, (task, sample.target, sample.avatar, options, warm, guess_bytes)
+                )
             key, result = runner.next()
-            report = _write_sample(folder, key, result, running.pop(key))
+            if result["status"] == "invalid_guess":
+                raise InvalidDataset(f"guess: {guess}: {result['error']}")
+            source = running.pop(key)
+            if source is None and guess is not None and result["status"] == "solved":
+                result["report"]["guess"] = str(guess)
+            report = _write_sample(folder, key, result, source)
             status[key] = _sample_status(report)
             _write_json(manifest_path, manifest)
             if report.get("success"):
@@ -526,6 +552,17 @@ def build_dataset(
     converged = sum(1 for s in status.values() if s["success"])
     progress(f"done: {converged}/{len(plan)} converged; manifest {manifest_path}")
     return DatasetResult(folder, done_now, skipped, converged, len(plan))
+
+
+def _guess_bytes(folder: Path) -> bytes:
+    """The ``solution.npz`` of an earlier solve in ``folder``, to start the cold samples from."""
+    path = folder / "solution.npz"
+    if not path.is_file():
+        raise InvalidDataset(
+            f"guess: no earlier solve to start from: {path} does not exist (predyn solve "
+            "--out writes it)"
+        )
+    return path.read_bytes()
 
 
 def _solved_elsewhere(

@@ -113,6 +113,38 @@ def test_another_dataset_warm_starts_this_one(aim_dataset, tmp_path):
     assert not any("cold start" in line for line in lines)
 
 
+def test_the_cold_sample_starts_from_a_guess(aim_dataset, tmp_path):
+    """``guess``: the cold sample starts from an earlier solve's motion and wrenches (here the
+    fixture's own optimum, without its multipliers) and ends at one as cheap (0.2 % dearer
+    seen) in fewer iterations than from inverse-kinematics postures. A folder without a solve,
+    or a solve on another grid, is refused before anything is written."""
+    from conftest import COARSE_SOLVER, TWO_TARGETS
+
+    earlier = aim_dataset / "samples" / "0000"
+    plan = plan_samples(TWO_TARGETS[0], TWO_TARGETS[0], grid=(1, 1, 1))
+    with pytest.raises(InvalidDataset, match="no earlier solve"):
+        build_dataset(tmp_path / "none", "aim", plan, COARSE_SOLVER, guess=tmp_path)
+    with pytest.raises(InvalidDataset, match="guess: .*does not fit"):
+        build_dataset(
+            tmp_path / "grid", "aim", plan, {**COARSE_SOLVER, "n_nodes": 4}, guess=earlier
+        )
+    assert not (tmp_path / "grid" / "samples" / "0000").exists()
+    lines: list[str] = []
+    result = build_dataset(
+        tmp_path / "guessed", "aim", plan, COARSE_SOLVER, progress=lines.append, guess=earlier
+    )
+    assert result.converged == 1, lines
+    assert any(line.endswith(f"cold start from {earlier}") for line in lines), lines
+    assert any("start: the earlier solve's motion and wrenches" in line for line in lines)
+    (sample,) = load_dataset(tmp_path / "guessed")
+    first = load_dataset(aim_dataset)[0]
+    assert sample.report["warm_from"] is None and sample.report["guess"] == str(earlier)
+    # Without its multipliers the barrier starts afresh and pushes the start off the bounds:
+    # an optimum as cheap, not necessarily the same to the solver's tolerance.
+    assert sample.report["objective"] == pytest.approx(first.report["objective"], rel=1e-2)
+    assert sample.report["iterations"] < first.report["iterations"]  # 41 against 79 seen
+
+
 def test_a_dataset_is_solved_again_from_its_warm_starts(aim_dataset, tmp_path):
     """The copy holds the solutions and reports, not the motions; the same plan solved from it
     starts each sample at its own optimum and ends there, in fewer iterations than the warm
