@@ -445,7 +445,8 @@ def build_dataset(
     Raises:
         InvalidDataset: a task without a solver, an unknown solver option, a folder that
             holds a dataset of another plan, a ``warm_from`` folder that is no dataset of
-            this task and these solver options, or a ``guess`` folder without a solution.
+            this task and these solver options, or a ``guess`` folder without a solution or
+            with one that does not fit the problem (another task or grid).
     """
     if task not in SOLVED_TASKS:
         raise InvalidDataset(
