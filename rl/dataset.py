@@ -460,7 +460,7 @@ def build_dataset(
             f"solver options {unknown} are not allowed; allowed: {', '.join(SOLVER_OPTIONS)}"
         )
     options.setdefault("print_level", 0)
-    guess_bytes = None if guess is None else _guess_bytes(Path(guess))
+    guess_bytes = None if guess is None else _guess_bytes(task, guess)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     manifest = _manifest(task, options, plan)
@@ -520,8 +520,9 @@ def build_dataset(
                     f"sample {sample.id}: target {list(sample.target)} m, {sample.avatar}, "
                     + start_from
                 )
+                cold_guess = guess_bytes if source is None else None  # warm ones need none
                 runner.submit(
-                    sample.id, (task, sample.target, sample.avatar, options, warm, guess_bytes)
+                    sample.id, (task, sample.target, sample.avatar, options, warm, cold_guess)
                 )
             key, result = runner.next()
             if result["status"] == "invalid_guess":
@@ -555,15 +556,16 @@ def build_dataset(
     return DatasetResult(folder, done_now, skipped, converged, len(plan))
 
 
-def _guess_bytes(folder: Path) -> bytes:
-    """The ``solution.npz`` of an earlier solve in ``folder``, to start the cold samples from."""
-    path = folder / "solution.npz"
-    if not path.is_file():
-        raise InvalidDataset(
-            f"guess: no earlier solve to start from: {path} does not exist (predyn solve "
-            "--out writes it)"
-        )
-    return path.read_bytes()
+def _guess_bytes(task: str, folder: str | Path) -> bytes:
+    """The earlier solve in ``folder`` (``predyn solve --guess``'s), to start the cold samples."""
+    from predyn.optim.predict import InvalidGuess, load_guesses
+    from predyn.optim.solve import solution_bytes
+
+    try:
+        (earlier,) = load_guesses(task, folder)  # a task of one problem: one solution
+    except InvalidGuess as err:
+        raise InvalidDataset(f"guess: {err}") from None
+    return solution_bytes(earlier)
 
 
 def _solved_elsewhere(
