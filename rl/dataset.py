@@ -351,9 +351,17 @@ def _solutions(folder: Path, finished: dict[str, dict[str, Any]]) -> dict[str, P
 
 
 def _write_sample(
-    folder: Path, sample_id: str, result: dict[str, Any], warm_from: str | None
+    folder: Path,
+    sample_id: str,
+    result: dict[str, Any],
+    warm_from: str | None,
+    guess: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Write a finished sample atomically (``ID.partial`` renamed to ``ID``); its report."""
+    """Write a finished sample atomically (``ID.partial`` renamed to ``ID``); its report.
+
+    The report says where the solve started: ``warm_from`` (a neighbour), or for a cold solve
+    ``guess`` when it was given.
+    """
     final = folder / SAMPLES / sample_id
     partial = final.with_name(sample_id + PARTIAL_SUFFIX)
     shutil.rmtree(partial, ignore_errors=True)
@@ -362,6 +370,8 @@ def _write_sample(
         (partial / "reference.npz").write_bytes(result["reference"])
         (partial / "solution.npz").write_bytes(result["solution"])
         report = result["report"]
+        if warm_from is None and guess is not None:
+            report["guess"] = str(guess)
     else:
         report = {"success": False, "solver_status": result["status"], "error": result["error"]}
     report["warm_from"] = warm_from
@@ -527,10 +537,7 @@ def build_dataset(
             key, result = runner.next()
             if result["status"] == "invalid_guess":
                 raise InvalidDataset(f"guess: {guess}: {result['error']}")
-            source = running.pop(key)
-            if source is None and guess is not None and result["status"] == "solved":
-                result["report"]["guess"] = str(guess)
-            report = _write_sample(folder, key, result, source)
+            report = _write_sample(folder, key, result, running.pop(key), guess)
             status[key] = _sample_status(report)
             _write_json(manifest_path, manifest)
             if report.get("success"):
