@@ -17,7 +17,8 @@ expert's label in the policy's units (corrections with ``residual_rad``). The ex
 with Gaussian noise on the played (not the labelled) action; given a policy, the policy's own
 mean action is played instead at a share of the steps, so the expert labels the states the
 policy visits (DAgger, Ross, Gordon and Bagnell 2011). :func:`fit_mean` fits the policy's
-mean to the pairs by least squares.
+mean to the pairs by least squares; :func:`reset_actor` draws the actor's weights afresh, for
+fits of the same pairs from other initialisations.
 """
 
 from __future__ import annotations
@@ -316,6 +317,25 @@ def fit_mean(
         loss_value = total / total_weight
     policy.set_training_mode(False)
     return loss_value
+
+
+def reset_actor(policy: ActorCriticPolicy, seed: int, action_bias: torch.Tensor) -> None:
+    """Draw the actor's weights afresh, as stable-baselines3 initialises them, from ``seed``.
+
+    The hidden layers orthogonal at gain sqrt(2) with zero biases, the action layer orthogonal
+    at gain 0.01 with the bias ``action_bias`` (the run's initial action): the policy starts
+    again where a new run's does, a different draw for each seed. The value network and the
+    observation normaliser are left as they are.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    action_net = cast(torch.nn.Linear, policy.action_net)
+    hidden = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for layer in hidden:
+            torch.nn.init.orthogonal_(layer.weight, gain=math.sqrt(2.0), generator=generator)
+            layer.bias.zero_()
+        torch.nn.init.orthogonal_(action_net.weight, gain=0.01, generator=generator)
+        action_net.bias.copy_(action_bias)
 
 
 def episode_figures(pairs: Pairs) -> dict[str, float | int]:

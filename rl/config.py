@@ -163,6 +163,14 @@ class BCConfig:
     that went furthest; with ``expert: aim``, the lowest aim error among the rounds that
     completed 95 % of the checked episodes). The rounds go on from the last fit either way.
     ``best`` needs ``check_noisy_starts``."""
+    refits: int = 0
+    """After the last round, fit the policy this many times more to all the rounds' pairs,
+    each from a fresh draw of the actor's weights (seeds ``seed + 1000 + i``), and check each
+    fit as the rounds' are; ``keep: best`` then picks among the rounds' fits and these. On the
+    kneel, fits of the same pairs from three initialisations completed 5, 12 and 20 of the
+    27 checked episodes: where one fit's outcome is that much a draw, several draws and the
+    check choose (docs/policies.md). Needs ``keep: best``. The rounds' pairs do not depend on
+    it, so a rerun with more refits reads them."""
 
 
 @dataclass(frozen=True)
@@ -438,6 +446,14 @@ def _check(config: TrainConfig) -> TrainConfig:
     if bc.keep == "best" and bc.check_noisy_starts is None:
         raise InvalidTrainConfig(
             "bc.keep: best picks the round whose check completes most; set bc.check_noisy_starts"
+        )
+    if bc.refits < 0:
+        raise InvalidTrainConfig(
+            f"bc.refits: {bc.refits} is not allowed; use a whole number >= 0"
+        )
+    if bc.refits and bc.keep != "best":
+        raise InvalidTrainConfig(
+            "bc.refits: the refits are chosen among by their checks; set bc.keep: best"
         )
     if bc.check_noisy_starts is not None and not config.references:
         raise InvalidTrainConfig(

@@ -1035,23 +1035,38 @@ def training_check(meta: dict[str, Any], noisy_starts: int) -> PolicyCheck:
     return PolicyCheck(starts, noisy_starts)
 
 
-def plot_rounds(rounds: Sequence[Mapping[str, Any]], kept: int, path: Path) -> Path:
-    """Each cloning round's check (``rounds[i]["check"]``), the kept round marked."""
-    index = [int(r["round"]) for r in rounds]
-    checks = [r["check"] for r in rounds]
+def plot_rounds(
+    rounds: Sequence[Mapping[str, Any]],
+    kept: str,
+    path: Path,
+    refits: Sequence[Mapping[str, Any]] = (),
+) -> Path:
+    """Each cloning round's check (``rounds[i]["check"]``) and each refit's, the kept fit marked.
+
+    ``kept``: the kept fit, ``"round R"`` or ``"refit I"``.
+    """
+    labels = [f"round {int(r['round'])}" for r in rounds] + [
+        f"refit {int(r['refit'])}" for r in refits
+    ]
+    ticks = [str(int(r["round"])) for r in rounds] + [f"f{int(r['refit'])}" for r in refits]
+    checks = [r["check"] for r in rounds] + [r["check"] for r in refits]
+    index = list(range(len(checks)))
     panels = (
         ("completed, policy alone", [c["completed"] / c["episodes"] for c in checks]),
         ("mean joint error, deg", [c["joint_error_deg"] for c in checks]),
         ("aim error at the task's end, deg", [c["aim_error_deg"] for c in checks]),
     )
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    fig, axes = plt.subplots(1, 3, figsize=(12 + 0.25 * len(refits), 3.5))
     for ax, (title, values) in zip(axes, panels, strict=True):
-        ax.plot(index, values, "o-")
-        if kept in index:
-            ax.plot([kept], [values[index.index(kept)]], "r*", markersize=14, label="kept")
+        ax.plot(index[: len(rounds)], values[: len(rounds)], "o-", label="rounds")
+        if refits:
+            ax.plot(index[len(rounds) :], values[len(rounds) :], "s", label="refits")
+        if kept in labels:
+            at = labels.index(kept)
+            ax.plot([at], [values[at]], "r*", markersize=14, label="kept")
         ax.set_title(title, fontsize=9)
-        ax.set_xlabel("round")
-        ax.set_xticks(index)
+        ax.set_xlabel("round (f: refit of all pairs)" if refits else "round")
+        ax.set_xticks(index, ticks)
     axes[0].set_ylim(-0.05, 1.05)
     axes[0].axhline(0.95, color="grey", linestyle=":", label="goal 95 %")
     axes[0].legend(fontsize=8)

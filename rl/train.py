@@ -57,6 +57,7 @@ from predyn.rl.cloning import (
     episode_figures,
     expert_of,
     fit_mean,
+    reset_actor,
 )
 from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config, to_dict
 from predyn.rl.dataset import reference_samples
@@ -252,9 +253,15 @@ def observation_statistics(
     return mean.tolist(), std.tolist(), labels.mean(axis=0)
 
 
-NOT_IN_ROUNDS = ("rounds", "check_noisy_starts", "keep")
+REFIT_SEED = 1000
+"""The refits' seeds are the run's seed plus this plus the refit's index, apart from the rounds'
+fits (the run's seed plus the round's index)."""
+
+
+NOT_IN_ROUNDS = ("rounds", "check_noisy_starts", "keep", "refits")
 """``bc`` options a round's pairs do not depend on: later rounds, the checks of the fits and
-which fit is handed on (the rounds go on from the last fit whatever is kept)."""
+which fit is handed on (the rounds go on from the last fit whatever is kept), and the fits
+from fresh weights after the last round."""
 
 
 ADDED_TO_ROUNDS: Mapping[str, Any] = {
@@ -330,7 +337,9 @@ def behaviour_cloning(
     playing the round again. With ``bc.check_noisy_starts``, each fit's policy is played on the
     training references as ``predyn eval`` plays them
     (:class:`~predyn.rl.evaluate.PolicyCheck`), and with ``bc.keep: best`` the best round's
-    policy is the one handed on.
+    policy is the one handed on. ``bc.refits`` more fits to all the pairs after the last round,
+    each from a fresh draw of the actor's weights (:func:`~predyn.rl.cloning.reset_actor`), are
+    checked and ranked with the rounds'.
 
     Raises:
         InvalidTrainConfig: no pair collected (no reference to imitate).
@@ -356,12 +365,14 @@ def behaviour_cloning(
     pairs = Pairs()
     rounds: list[dict[str, Any]] = []
     loss_value = math.nan
+    fit_mse: dict[str, float] = {}
     check = None
     if bc.check_noisy_starts is not None:
         from predyn.rl.evaluate import training_check  # evaluate imports this module
 
         check = training_check(policy_meta(config), bc.check_noisy_starts)
-    best: tuple[tuple[float, ...], int, dict[str, torch.Tensor]] | None = None
+    best: tuple[tuple[float, ...], str, dict[str, torch.Tensor]] | None = None
+    action_bias = cast(nn.Linear, model.policy.action_net).bias.detach().clone()
     for r in range(bc.rounds + 1):
         round_start = time.perf_counter()
         stamp = _cloning_stamp(config, r)
@@ -395,6 +406,7 @@ def behaviour_cloning(
             model.policy, observations, labels, bc.epochs, bc.learning_rate, bc.batch_size,
             config.seed + r, bc.schedule, pairs.weights(bc.corrected_weight),
         )
+        fit_mse[f"round {r}"] = loss_value
         figures = {
             "round": r,
             **episode_figures(collected),
@@ -421,33 +433,72 @@ def behaviour_cloning(
             score = check_score(checked, bc.expert)
             if best is None or score > best[0]:
                 state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
-                best = (score, r, state)
+                best = (score, f"round {r}", state)
         rounds.append(figures)
     env.close()
-    kept = bc.rounds
+    refits: list[dict[str, Any]] = []
+    if bc.refits and check is not None:
+        observations, labels = pairs.arrays()
+        weights = pairs.weights(bc.corrected_weight)
+        progress(f"{bc.refits} more fit(s) to the {len(pairs)} pairs, each from fresh weights")
+        for i in range(bc.refits):
+            fit_start = time.perf_counter()
+            seed = config.seed + REFIT_SEED + i
+            reset_actor(model.policy, seed, action_bias)
+            refit_loss = fit_mean(
+                model.policy, observations, labels, bc.epochs, bc.learning_rate,
+                bc.batch_size, seed, bc.schedule, weights,
+            )
+            checked = check.run(model.policy)
+            progress(
+                f"  refit {i} (seed {seed}) alone: {checked['completed']} of "
+                f"{checked['episodes']} episodes completed, joint error "
+                f"{checked['joint_error_deg']:.2f} deg, aim error at the task's end "
+                f"{checked['aim_error_deg']:.2f} deg; mean squared action error "
+                f"{refit_loss:.2e}"
+            )
+            fit_mse[f"refit {i}"] = refit_loss
+            refits.append(
+                {
+                    "refit": i,
+                    "seed": seed,
+                    "final_mse": refit_loss,
+                    "seconds": time.perf_counter() - fit_start,
+                    "check": checked,
+                }
+            )
+            score = check_score(checked, bc.expert)
+            if best is None or score > best[0]:
+                state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+                best = (score, f"refit {i}", state)
+    kept = f"round {bc.rounds}"
     if check is not None:
         check.close()
     if bc.keep == "best" and best is not None:
         kept = best[1]
         model.policy.load_state_dict(best[2])
-        progress(f"behaviour cloning hands on round {kept}'s policy (the best checked)")
+        progress(f"behaviour cloning hands on {kept}'s policy (the best checked)")
     if check is not None and folder is not None:
         from predyn.rl.evaluate import plot_rounds
 
-        progress(f"  the rounds' checks: {plot_rounds(rounds, kept, folder / 'rounds.png')}")
+        plot = plot_rounds(rounds, kept, folder / "rounds.png", refits)
+        progress(f"  the fits' checks: {plot}")
     seconds = time.perf_counter() - start
     progress(
         f"behaviour cloning: {len(pairs)} pairs, {bc.epochs} epochs, mean squared action "
-        f"error {loss_value:.2e} ({seconds:.1f} s)"
+        f"error of the {kept} fit handed on {fit_mse[kept]:.2e} ({seconds:.1f} s)"
     )
     return {
         "expert": bc.expert,
         "pairs": len(pairs),
         "episodes": bc.episodes * (bc.rounds + 1),
         "final_mse": loss_value,
+        "kept_mse": fit_mse[kept],
         "seconds": seconds,
         "rounds": rounds,
-        "kept_round": kept,
+        "refits": refits,
+        "kept": kept,
+        "kept_round": int(kept.split()[1]) if kept.startswith("round") else None,
     }
 
 

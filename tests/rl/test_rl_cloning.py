@@ -121,6 +121,11 @@ def test_options_added_later_leave_earlier_rounds_readable(tmp_path):
         KNEEL_MPC_ROUND_0
     )
     assert _cloning_stamp(config, 1) != KNEEL_MPC_ROUND_0
+    # Nor the refits after the last round: a rerun with more of them reads the rounds.
+    refits = {"bc.refits": 4, "bc.check_noisy_starts": 2, "bc.keep": "best"}
+    assert _cloning_stamp(load_train_config("kneel_mpc", {**options, **refits}), 0) == (
+        KNEEL_MPC_ROUND_0
+    )
     # Away from its old value, each added option makes rounds of their own.
     away = {
         "target_jitter_m": (1.0, 1.5, 0.0),
@@ -162,6 +167,10 @@ def test_bad_cloning_options_are_refused():
         load_train_config("aim", {**references, "bc.keep": "best"})
     with pytest.raises(InvalidTrainConfig, match="bc.keep: 'first' is not allowed"):
         load_train_config("aim", {**references, "bc.keep": "first"})
+    with pytest.raises(InvalidTrainConfig, match="bc.refits: -1 is not allowed"):
+        load_train_config("aim", {**references, "bc.refits": -1})
+    with pytest.raises(InvalidTrainConfig, match="bc.refits: the refits are chosen"):
+        load_train_config("aim", {**references, "bc.refits": 2, "bc.check_noisy_starts": 1})
     with pytest.raises(InvalidTrainConfig, match="bc.check_noisy_starts: -1 is not allowed"):
         load_train_config("aim", {**references, "bc.check_noisy_starts": -1})
     with pytest.raises(InvalidTrainConfig, match="bc.expert: the MPC corrects"):
@@ -245,6 +254,56 @@ def test_a_cosine_fit_does_not_end_on_its_last_minibatches(training_reference):
         spread[schedule] = float(np.mean((means[0] - means[1]) ** 2))
     env.close()
     assert spread["cosine"] < 0.5 * spread["constant"]
+
+
+def test_a_refit_starts_from_weights_drawn_as_stable_baselines3_draws_them(training_reference):
+    """reset_actor draws the actor's layers as orthogonal matrices (the gains of
+    stable-baselines3's own initialisation, which a new policy is checked against), the same
+    for a seed and others for another, and leaves the value network and the initial action."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from predyn.rl.cloning import fit_mean, reset_actor
+
+    env = _env(training_reference)
+    model = PPO("MlpPolicy", env, seed=0, device="cpu")
+    env.close()
+    policy = model.policy
+
+    def actor_layers():
+        hidden = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+        return [*hidden, policy.action_net]
+
+    def gram(weight):
+        w = weight.detach().double()
+        return w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
+
+    def orthogonal_gains(layers):
+        gains = []
+        for layer in layers:
+            g = gram(layer.weight)
+            scale = float(g.diagonal().mean())
+            assert torch.allclose(g, scale * torch.eye(len(g), dtype=g.dtype), atol=1e-5 * scale)
+            gains.append(scale**0.5)
+        return gains
+
+    fresh_gains = orthogonal_gains(actor_layers())
+    bias = torch.linspace(-0.2, 0.2, policy.action_net.bias.numel())
+    value = {k: v.clone() for k, v in policy.state_dict().items() if "value" in k}
+    fit_mean(policy, np.zeros((4, policy.observation_space.shape[0])),
+             np.full((4, policy.action_space.shape[0]), 0.3, np.float32), 30, 1e-2, 4, 0)
+    reset_actor(policy, 7, bias)
+    drawn = [layer.weight.detach().clone() for layer in actor_layers()]
+    assert orthogonal_gains(actor_layers()) == pytest.approx(fresh_gains, rel=1e-5)
+    assert fresh_gains[-1] == pytest.approx(0.01, rel=1e-5)
+    assert fresh_gains[0] == pytest.approx(2**0.5, rel=1e-5)
+    assert torch.equal(policy.action_net.bias, bias)
+    assert all(float(m.bias.detach().abs().max()) == 0.0 for m in actor_layers()[:-1])
+    assert all(torch.equal(v, policy.state_dict()[k]) for k, v in value.items())
+    reset_actor(policy, 7, bias)
+    assert all(torch.equal(w, layer.weight) for w, layer in zip(drawn, actor_layers(), strict=True))
+    reset_actor(policy, 8, bias)
+    assert not torch.equal(drawn[0], actor_layers()[0].weight)
 
 
 def test_a_weighted_fit_finds_the_weighted_least_squares_action(training_reference):
@@ -353,8 +412,9 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     # A new run of the same options with one round more, another PPO step size and a check
     # of each fit that keeps the best, in the same folder, reads the two rounds instead of
     # playing them again, fits the same policy to them and plays the third.
+    # It also fits all three rounds' pairs twice more from fresh weights, and checks those.
     lines.clear()
-    best = {"check_noisy_starts": 1, "keep": "best"}
+    best = {"check_noisy_starts": 1, "keep": "best", "refits": 2}
     again = train(config(2, 3e-4, **best), tmp_path / "run", progress=lines.append)
     assert sum("read from" in line for line in lines) == 2
     assert not any("expert episode" in line or "round 1 episode" in line for line in lines)
@@ -364,20 +424,28 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     assert [r["pairs"] for r in rounds[:2]] == [first["pairs"], second["pairs"]]
     assert rounds[1]["final_mse"] == pytest.approx(second["final_mse"], rel=1e-6)
     assert rounds[2]["pairs"] > second["pairs"]
-    # The policy written is the best checked round's: its check again gives that round's.
+    refits = again.behaviour_cloning["refits"]
+    assert [r["seed"] for r in refits] == [1000, 1001]
+    assert refits[0]["final_mse"] != refits[1]["final_mse"]
+    assert all(r["final_mse"] < 0.05 for r in refits)
+    assert sum("refit" in line and "alone" in line for line in lines) == 2
+    # The policy written is the best checked fit's: its check again gives that fit's.
     from predyn.rl.train import check_score
 
-    scores = [check_score(r["check"]) for r in rounds]
-    kept = again.behaviour_cloning["kept_round"]
-    assert kept == scores.index(max(scores))
-    assert f"hands on round {kept}'s policy" in "\n".join(lines)
+    fits = [(f"round {r['round']}", r["check"]) for r in rounds]
+    fits += [(f"refit {r['refit']}", r["check"]) for r in refits]
+    scores = [check_score(c) for _, c in fits]
+    best_at = scores.index(max(scores))
+    kept = again.behaviour_cloning["kept"]
+    assert kept == fits[best_at][0]
+    assert f"hands on {kept}'s policy" in "\n".join(lines)
     assert (tmp_path / "run" / "cloning" / "rounds.png").stat().st_size > 10_000
     from predyn.rl.evaluate import training_check
     from predyn.rl.train import policy_meta
 
     written, _ = load_policy(again.policy)
     check = training_check(policy_meta(config(2, **best)), 1)
-    assert check.run(written.policy) == rounds[kept]["check"]
+    assert check.run(written.policy) == fits[best_at][1]
     check.close()
     # Starting over (--fresh) plays every round again, and keeps what it plays.
     lines.clear()
