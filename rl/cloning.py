@@ -338,19 +338,6 @@ def reset_actor(policy: ActorCriticPolicy, seed: int, action_bias: torch.Tensor)
         action_net.bias.copy_(action_bias)
 
 
-def mean_actions(
-    policy: ActorCriticPolicy, observations: NDArray[np.float64]
-) -> NDArray[np.float32]:
-    """The policy's mean action at each of ``observations`` ``(n, obs)``, unclipped.
-
-    What :func:`fit_mean` fits to the labels.
-    """
-    with torch.no_grad():
-        x = torch.as_tensor(observations, dtype=torch.float32)
-        distribution = cast(DiagGaussianDistribution, policy.get_distribution(x))
-        return cast(NDArray[np.float32], distribution.distribution.mean.numpy())
-
-
 def episode_figures(pairs: Pairs) -> dict[str, float | int]:
     """Episodes, completed ones and mean steps of ``pairs``' episodes."""
     steps = [e.steps for e in pairs.episodes]

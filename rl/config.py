@@ -167,18 +167,10 @@ class BCConfig:
     """After the last round, fit the policy this many times more to all the rounds' pairs,
     each from a fresh draw of the actor's weights (seeds ``seed + 1000 + i``), and check each
     fit as the rounds' are; ``keep: best`` then picks among the rounds' fits and these. On the
-    kneel's 13,052 pairs of eight rounds, twelve refits completed 0 to 26 of the 27 checked
-    episodes, six of them none: where one fit's outcome is that much a draw, several draws
-    and the check choose (docs/policies.md). Needs ``keep: best``. The rounds' pairs do not
-    depend on it, so a rerun with more refits reads them."""
-    ensemble: int = 1
-    """With ``refits``, each refit fits this many networks from fresh weights (seeds ``seed +
-    1000 + refit * ensemble + k``) and then the policy, from fresh weights again (seed ``seed
-    + 2000 + refit``), to their mean action at the pairs' observations, by ``ensemble_epochs``
-    passes at a cosine step size: the fit of a denoised label, the members' disagreements
-    averaged out. 1: each refit is one fit."""
-    ensemble_epochs: int = 200
-    """With ``ensemble`` > 1, the passes of the fit to the members' mean action."""
+    kneel, fits of the same pairs from three initialisations completed 5, 12 and 20 of the
+    27 checked episodes: where one fit's outcome is that much a draw, several draws and the
+    check choose (docs/policies.md). Needs ``keep: best``. The rounds' pairs do not depend on
+    it, so a rerun with more refits reads them."""
 
 
 @dataclass(frozen=True)
@@ -459,16 +451,6 @@ def _check(config: TrainConfig) -> TrainConfig:
         raise InvalidTrainConfig(
             f"bc.refits: {bc.refits} is not allowed; use a whole number >= 0"
         )
-    if bc.ensemble < 1:
-        raise InvalidTrainConfig(
-            f"bc.ensemble: {bc.ensemble} is not allowed; use a whole number >= 1"
-        )
-    if bc.ensemble_epochs < 1:
-        raise InvalidTrainConfig(
-            f"bc.ensemble_epochs: {bc.ensemble_epochs} is not allowed; use a whole number >= 1"
-        )
-    if bc.ensemble > 1 and not bc.refits:
-        raise InvalidTrainConfig("bc.ensemble: the ensembles are the refits'; set bc.refits")
     if bc.refits and bc.keep != "best":
         raise InvalidTrainConfig(
             "bc.refits: the refits are chosen among by their checks; set bc.keep: best"

@@ -44,7 +44,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -57,7 +57,6 @@ from predyn.rl.cloning import (
     episode_figures,
     expert_of,
     fit_mean,
-    mean_actions,
     reset_actor,
 )
 from predyn.rl.config import InvalidTrainConfig, TrainConfig, load_train_config, to_dict
@@ -259,7 +258,7 @@ REFIT_SEED = 1000
 fits (the run's seed plus the round's index)."""
 
 
-NOT_IN_ROUNDS = ("rounds", "check_noisy_starts", "keep", "refits", "ensemble", "ensemble_epochs")
+NOT_IN_ROUNDS = ("rounds", "check_noisy_starts", "keep", "refits")
 """``bc`` options a round's pairs do not depend on: later rounds, the checks of the fits and
 which fit is handed on (the rounds go on from the last fit whatever is kept), and the fits
 from fresh weights after the last round."""
@@ -317,39 +316,6 @@ def check_score(checked: Mapping[str, Any], expert: str = "mpc") -> tuple[float,
         enough = completed >= GOALS["training_no_fall_share"] * int(checked["episodes"])
         return (int(enough), -aim if math.isfinite(aim) else -math.inf, completed)
     return (int(checked["completed"]), int(sum(checked["steps"])), -checked["joint_error_deg"])
-
-
-def _ensemble_fit(
-    policy: ActorCriticPolicy,
-    config: TrainConfig,
-    refit: int,
-    observations: NDArray[np.float64],
-    labels: NDArray[np.float32],
-    weights: NDArray[np.float64],
-    action_bias: torch.Tensor,
-) -> float:
-    """Refit ``refit`` of ``bc.ensemble`` members; the MSE of the fit to their mean action.
-
-    Each member is fitted to the pairs from fresh weights, then ``policy``, from fresh weights
-    again, to the members' mean action at the pairs' observations.
-    """
-    bc = config.bc
-    members = []
-    for k in range(bc.ensemble):
-        seed = config.seed + REFIT_SEED + refit * bc.ensemble + k
-        reset_actor(policy, seed, action_bias)
-        fit_mean(
-            policy, observations, labels, bc.epochs, bc.learning_rate, bc.batch_size, seed,
-            bc.schedule, weights,
-        )
-        members.append(mean_actions(policy, observations))
-    target = np.mean(members, axis=0).astype(np.float32)
-    seed = config.seed + 2 * REFIT_SEED + refit
-    reset_actor(policy, seed, action_bias)
-    return fit_mean(
-        policy, observations, target, bc.ensemble_epochs, bc.learning_rate, bc.batch_size, seed,
-        "cosine",
-    )
 
 
 def behaviour_cloning(
@@ -478,17 +444,11 @@ def behaviour_cloning(
         for i in range(bc.refits):
             fit_start = time.perf_counter()
             seed = config.seed + REFIT_SEED + i
-            if bc.ensemble > 1:
-                refit_loss = _ensemble_fit(
-                    model.policy, config, i, observations, labels, weights, action_bias
-                )
-                seed = config.seed + 2 * REFIT_SEED + i
-            else:
-                reset_actor(model.policy, seed, action_bias)
-                refit_loss = fit_mean(
-                    model.policy, observations, labels, bc.epochs, bc.learning_rate,
-                    bc.batch_size, seed, bc.schedule, weights,
-                )
+            reset_actor(model.policy, seed, action_bias)
+            refit_loss = fit_mean(
+                model.policy, observations, labels, bc.epochs, bc.learning_rate,
+                bc.batch_size, seed, bc.schedule, weights,
+            )
             checked = check.run(model.policy)
             progress(
                 f"  refit {i} (seed {seed}) alone: {checked['completed']} of "

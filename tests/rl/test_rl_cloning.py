@@ -306,55 +306,6 @@ def test_a_refit_starts_from_weights_drawn_as_stable_baselines3_draws_them(train
     assert not torch.equal(drawn[0], actor_layers()[0].weight)
 
 
-def test_an_ensemble_refit_is_the_fit_to_its_members_mean_action(training_reference):
-    """An ensemble refit, built again by hand from its documented parts: each member fitted
-    from fresh weights at its seed, their mean action at the pairs' observations, and the
-    policy fitted from fresh weights to it at a cosine step size. The same network, to the bit;
-    and it answers nearer the members' mean than the members do on average."""
-    import torch
-    from stable_baselines3 import PPO
-
-    from predyn.rl.cloning import fit_mean, mean_actions, reset_actor
-    from predyn.rl.train import REFIT_SEED, _ensemble_fit
-
-    env = _env(training_reference)
-    obs = np.asarray([env.reset(seed=s)[0] for s in range(96)])
-    rng = np.random.default_rng(0)
-    labels = rng.uniform(-0.5, 0.5, (96, env.action_space.shape[0])).astype(np.float32)
-    weights = np.ones(96)
-    model = PPO("MlpPolicy", env, seed=0, device="cpu")
-    env.close()
-    config = tiny_config(
-        training_reference,
-        bc={"episodes": 1, "epochs": 5, "batch_size": 32, "refits": 2, "ensemble": 3,
-            "ensemble_epochs": 7, "check_noisy_starts": 0, "keep": "best"},
-    )
-    bias = model.policy.action_net.bias.detach().clone()
-    torch.manual_seed(123)
-    loss = _ensemble_fit(model.policy, config, 1, obs, labels, weights, bias)
-    built = {k: v.clone() for k, v in model.policy.state_dict().items()}
-    members = []
-    for k in range(3):
-        seed = config.seed + REFIT_SEED + 3 + k
-        reset_actor(model.policy, seed, bias)
-        fit_mean(model.policy, obs, labels, 5, 1e-3, 32, seed, "constant", weights)
-        members.append(mean_actions(model.policy, obs))
-    target = np.mean(members, axis=0)
-    seed = config.seed + 2 * REFIT_SEED + 1
-    reset_actor(model.policy, seed, bias)
-    again = fit_mean(model.policy, obs, target.astype(np.float32), 7, 1e-3, 32, seed, "cosine")
-    assert again == loss
-    assert all(torch.equal(v, model.policy.state_dict()[k]) for k, v in built.items())
-    distilled = mean_actions(model.policy, obs)
-    to_mean = float(np.mean((distilled - target) ** 2))
-    members_to_mean = float(np.mean([(m - target) ** 2 for m in members]))
-    assert to_mean < members_to_mean
-    with pytest.raises(InvalidTrainConfig, match="bc.ensemble: the ensembles are the refits'"):
-        tiny_config(training_reference, bc={"episodes": 1, "ensemble": 2})
-    with pytest.raises(InvalidTrainConfig, match="bc.ensemble: 0 is not allowed"):
-        tiny_config(training_reference, bc={"episodes": 1, "ensemble": 0})
-
-
 def test_a_weighted_fit_finds_the_weighted_least_squares_action(training_reference):
     """Pairs with one observation and two labels: the fitted mean action is the labels' mean
     weighted as the pairs are, the closed form of weighted least squares."""
@@ -496,14 +447,6 @@ def test_a_dagger_run_fits_the_mpc_and_reads_its_rounds_again(tmp_path, training
     check = training_check(policy_meta(config(2, **best)), 1)
     assert check.run(written.policy) == fits[best_at][1]
     check.close()
-    # A refit of an ensemble of two reads the rounds too; its seed is the distillation's.
-    lines.clear()
-    ensemble = {**best, "refits": 1, "ensemble": 2, "ensemble_epochs": 20}
-    third = train(config(2, 3e-4, **ensemble), tmp_path / "run", progress=lines.append)
-    assert sum("read from" in line for line in lines) == 3
-    assert third.behaviour_cloning is not None
-    (refit,) = third.behaviour_cloning["refits"]
-    assert refit["seed"] == 2000 and refit["final_mse"] < 0.05
     # Starting over (--fresh) plays every round again, and keeps what it plays.
     lines.clear()
     train(config(1), tmp_path / "run", progress=lines.append, resume=False)
