@@ -167,10 +167,10 @@ class BCConfig:
     """After the last round, fit the policy this many times more to all the rounds' pairs,
     each from a fresh draw of the actor's weights (seeds ``seed + 1000 + i``), and check each
     fit as the rounds' are; ``keep: best`` then picks among the rounds' fits and these. On the
-    kneel, fits of the same pairs from three initialisations completed 5, 12 and 20 of the
-    27 checked episodes: where one fit's outcome is that much a draw, several draws and the
-    check choose (docs/policies.md). Needs ``keep: best``. The rounds' pairs do not depend on
-    it, so a rerun with more refits reads them."""
+    kneel's 13,052 pairs of eight rounds, twelve refits completed 0 to 26 of the 27 checked
+    episodes, six of them none: where one fit's outcome is that much a draw, several draws
+    and the check choose (docs/policies.md). Needs ``keep: best``. The rounds' pairs do not
+    depend on it, so a rerun with more refits reads them."""
 
 
 @dataclass(frozen=True)
