@@ -373,6 +373,15 @@ def behaviour_cloning(
         check = training_check(policy_meta(config), bc.check_noisy_starts)
     best: tuple[tuple[float, ...], str, dict[str, torch.Tensor]] | None = None
     action_bias = cast(nn.Linear, model.policy.action_net).bias.detach().clone()
+
+    def consider(checked: Mapping[str, Any], label: str) -> None:
+        """Keep the present fit's weights if its check ranks above the best so far."""
+        nonlocal best
+        score = check_score(checked, bc.expert)
+        if best is None or score > best[0]:
+            state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+            best = (score, label, state)
+
     for r in range(bc.rounds + 1):
         round_start = time.perf_counter()
         stamp = _cloning_stamp(config, r)
@@ -430,10 +439,7 @@ def behaviour_cloning(
                 f"{checked['joint_error_deg']:.2f} deg, aim error at the task's end "
                 f"{checked['aim_error_deg']:.2f} deg (first frames)"
             )
-            score = check_score(checked, bc.expert)
-            if best is None or score > best[0]:
-                state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
-                best = (score, f"round {r}", state)
+            consider(checked, f"round {r}")
         rounds.append(figures)
     env.close()
     refits: list[dict[str, Any]] = []
@@ -467,10 +473,7 @@ def behaviour_cloning(
                     "check": checked,
                 }
             )
-            score = check_score(checked, bc.expert)
-            if best is None or score > best[0]:
-                state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
-                best = (score, f"refit {i}", state)
+            consider(checked, f"refit {i}")
     kept = f"round {bc.rounds}"
     if check is not None:
         check.close()
@@ -498,7 +501,7 @@ def behaviour_cloning(
         "rounds": rounds,
         "refits": refits,
         "kept": kept,
-        "kept_round": int(kept.split()[1]) if kept.startswith("round") else None,
+        "kept_round": next((r["round"] for r in rounds if f"round {r['round']}" == kept), None),
     }
 
 
