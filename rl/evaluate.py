@@ -1043,11 +1043,9 @@ def plot_rounds(
 ) -> Path:
     """Each cloning round's check (``rounds[i]["check"]``) and each refit's, the kept fit marked.
 
-    ``kept``: the kept fit, ``"round R"`` or ``"refit I"``.
+    ``kept``: the kept fit's name (``"fit"`` of its figures: ``"round R"`` or ``"refit I"``).
     """
-    labels = [f"round {int(r['round'])}" for r in rounds] + [
-        f"refit {int(r['refit'])}" for r in refits
-    ]
+    labels = [str(r["fit"]) for r in (*rounds, *refits)]
     ticks = [str(int(r["round"])) for r in rounds] + [f"f{int(r['refit'])}" for r in refits]
     checks = [r["check"] for r in rounds] + [r["check"] for r in refits]
     index = list(range(len(checks)))

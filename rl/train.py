@@ -318,6 +318,16 @@ def check_score(checked: Mapping[str, Any], expert: str = "mpc") -> tuple[float,
     return (int(checked["completed"]), int(sum(checked["steps"])), -checked["joint_error_deg"])
 
 
+def _check_summary(checked: Mapping[str, Any], noisy_starts: int) -> str:
+    """A fit's check in words: episodes completed, their steps, joint and aim errors."""
+    return (
+        f"{checked['completed']} of {checked['episodes']} episodes completed (first frames and "
+        f"{noisy_starts} noisy start(s) each), {min(checked['steps'])}-{max(checked['steps'])} "
+        f"steps, joint error {checked['joint_error_deg']:.2f} deg, aim error at the task's end "
+        f"{checked['aim_error_deg']:.2f} deg (first frames)"
+    )
+
+
 def behaviour_cloning(
     model: PPO,
     config: TrainConfig,
@@ -365,7 +375,6 @@ def behaviour_cloning(
     pairs = Pairs()
     rounds: list[dict[str, Any]] = []
     loss_value = math.nan
-    fit_mse: dict[str, float] = {}
     check = None
     if bc.check_noisy_starts is not None:
         from predyn.rl.evaluate import training_check  # evaluate imports this module
@@ -381,6 +390,14 @@ def behaviour_cloning(
         if best is None or score > best[0]:
             state = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
             best = (score, label, state)
+
+    def fit(seed: int) -> float:
+        """Fit the policy mean to all pairs so far (``bc``'s options); the last epoch's MSE."""
+        observations, labels = pairs.arrays()
+        return fit_mean(
+            model.policy, observations, labels, bc.epochs, bc.learning_rate, bc.batch_size,
+            seed, bc.schedule, pairs.weights(bc.corrected_weight),
+        )
 
     for r in range(bc.rounds + 1):
         round_start = time.perf_counter()
@@ -410,13 +427,9 @@ def behaviour_cloning(
         if not len(pairs):
             env.close()
             raise InvalidTrainConfig("bc.episodes: behaviour cloning needs references to imitate")
-        observations, labels = pairs.arrays()
-        loss_value = fit_mean(
-            model.policy, observations, labels, bc.epochs, bc.learning_rate, bc.batch_size,
-            config.seed + r, bc.schedule, pairs.weights(bc.corrected_weight),
-        )
-        fit_mse[f"round {r}"] = loss_value
+        loss_value = fit(config.seed + r)
         figures = {
+            "fit": f"round {r}",
             "round": r,
             **episode_figures(collected),
             "pairs": len(pairs),
@@ -433,39 +446,28 @@ def behaviour_cloning(
             checked = check.run(model.policy)
             figures["check"] = checked
             progress(
-                f"  round {r}'s policy alone: {checked['completed']} of {checked['episodes']} "
-                f"episodes completed (first frames and {check.noisy_starts} noisy start(s) "
-                f"each), {min(checked['steps'])}-{max(checked['steps'])} steps, joint error "
-                f"{checked['joint_error_deg']:.2f} deg, aim error at the task's end "
-                f"{checked['aim_error_deg']:.2f} deg (first frames)"
+                f"  round {r}'s policy alone: {_check_summary(checked, check.noisy_starts)}"
             )
-            consider(checked, f"round {r}")
+            consider(checked, figures["fit"])
         rounds.append(figures)
     env.close()
     refits: list[dict[str, Any]] = []
     if bc.refits and check is not None:
-        observations, labels = pairs.arrays()
-        weights = pairs.weights(bc.corrected_weight)
         progress(f"{bc.refits} more fit(s) to the {len(pairs)} pairs, each from fresh weights")
         for i in range(bc.refits):
             fit_start = time.perf_counter()
             seed = config.seed + REFIT_SEED + i
             reset_actor(model.policy, seed, action_bias)
-            refit_loss = fit_mean(
-                model.policy, observations, labels, bc.epochs, bc.learning_rate,
-                bc.batch_size, seed, bc.schedule, weights,
-            )
+            refit_loss = fit(seed)
             checked = check.run(model.policy)
+            summary = _check_summary(checked, check.noisy_starts)
             progress(
-                f"  refit {i} (seed {seed}) alone: {checked['completed']} of "
-                f"{checked['episodes']} episodes completed, joint error "
-                f"{checked['joint_error_deg']:.2f} deg, aim error at the task's end "
-                f"{checked['aim_error_deg']:.2f} deg; mean squared action error "
+                f"  refit {i} (seed {seed}) alone: {summary}; mean squared action error "
                 f"{refit_loss:.2e}"
             )
-            fit_mse[f"refit {i}"] = refit_loss
             refits.append(
                 {
+                    "fit": f"refit {i}",
                     "refit": i,
                     "seed": seed,
                     "final_mse": refit_loss,
@@ -473,7 +475,7 @@ def behaviour_cloning(
                     "check": checked,
                 }
             )
-            consider(checked, f"refit {i}")
+            consider(checked, refits[-1]["fit"])
     kept = f"round {bc.rounds}"
     if check is not None:
         check.close()
@@ -487,21 +489,22 @@ def behaviour_cloning(
         plot = plot_rounds(rounds, kept, folder / "rounds.png", refits)
         progress(f"  the fits' checks: {plot}")
     seconds = time.perf_counter() - start
+    (handed_on,) = [f for f in rounds + refits if f["fit"] == kept]
     progress(
         f"behaviour cloning: {len(pairs)} pairs, {bc.epochs} epochs, mean squared action "
-        f"error of the {kept} fit handed on {fit_mse[kept]:.2e} ({seconds:.1f} s)"
+        f"error of the {kept} fit handed on {handed_on['final_mse']:.2e} ({seconds:.1f} s)"
     )
     return {
         "expert": bc.expert,
         "pairs": len(pairs),
         "episodes": bc.episodes * (bc.rounds + 1),
         "final_mse": loss_value,
-        "kept_mse": fit_mse[kept],
+        "kept_mse": handed_on["final_mse"],
         "seconds": seconds,
         "rounds": rounds,
         "refits": refits,
         "kept": kept,
-        "kept_round": next((r["round"] for r in rounds if f"round {r['round']}" == kept), None),
+        "kept_round": handed_on.get("round"),
     }
 
 
