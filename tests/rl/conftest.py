@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from predyn.rl.config import load_train_config
 from predyn.rl.dataset import build_dataset, load_dataset, plan_samples
 
+POLICIES = Path(__file__).resolve().parents[2] / "rl" / "policies"
+"""The shipped policies (``rl/policies``), each ``.zip`` with its ``.json``."""
 COARSE_SOLVER = {"n_nodes": 3, "n_control": 4, "max_iter": 1500}
 """A coarse aim problem that converges in about 20 s cold and a few seconds warm."""
 TWO_TARGETS = ((10.0, -1.0, 1.45), (10.0, 1.0, 1.45))

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import POLICIES
 
 from predyn.cli import main
 from predyn.rl.aim_correction import AimCorrection, TerminalAim
@@ -15,7 +15,6 @@ from predyn.rl.evaluate import InvalidEvaluation, evaluate
 from predyn.rl.scenarios import ENV_IDS
 from predyn.rl.train import deterministic_actor, load_policy
 
-POLICIES = Path(__file__).resolve().parents[2] / "rl" / "policies"
 SHIPPED_KNEEL = POLICIES / "kneel.zip"
 
 

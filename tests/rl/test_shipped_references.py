@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import POLICIES
 
 from predyn.rl.dataset import build_dataset, load_dataset, plan_samples
 from predyn.rl.evaluate import REFERENCE_EFFORT_RTOL, evaluate
 
-POLICIES = Path(__file__).resolve().parents[2] / "rl" / "policies"
 KEPT = POLICIES / "references"
 COPIES = sorted(p for p in KEPT.iterdir() if p.is_dir()) if KEPT.is_dir() else []
 
