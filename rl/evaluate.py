@@ -1045,9 +1045,10 @@ def plot_rounds(
 
     ``kept``: the kept fit's name (``"fit"`` of its figures: ``"round R"`` or ``"refit I"``).
     """
-    labels = [str(r["fit"]) for r in (*rounds, *refits)]
+    fits = (*rounds, *refits)
+    labels = [str(r["fit"]) for r in fits]
     ticks = [str(int(r["round"])) for r in rounds] + [f"f{int(r['refit'])}" for r in refits]
-    checks = [r["check"] for r in rounds] + [r["check"] for r in refits]
+    checks = [r["check"] for r in fits]
     index = list(range(len(checks)))
     panels = (
         ("completed, policy alone", [c["completed"] / c["episodes"] for c in checks]),
