@@ -22,9 +22,18 @@ iteration predicts is the error the episode has at ``T``.
 
 It costs up to ``iterations + 1`` predictions of ``lead_s`` and ``window_steps`` control steps
 (fewer once a prediction is within ``tolerance_deg``; on the kneel, 3 iterations over 0.3 s:
-17 control steps each, 19-43 ms in all), and it does not hold
-the aim: the offset is constant from ``T - lead_s`` on, so the rifle's sway in the hold (the
-policy's own) goes on around the corrected aim, as ``aim_hold_deg`` shows.
+17 control steps each, 19-43 ms in all). So made, it does not hold the aim: the offset is
+constant from ``T - lead_s`` on, so the rifle's sway in the hold (the policy's own) goes on
+around the corrected aim, as ``aim_hold_deg`` shows.
+
+To hold it, ``knots_s`` gives the offset more knots, in the hold (times after ``T``): it is then
+linear in time between them, one 2-D aim correction per knot, and ``hold_weight`` adds the
+hold's sight errors to the least squares. The errors' sensitivity to the knots' corrections
+then starts from finite differences (two predictions per knot, to the hold's end), every
+iteration runs, and the iteration of least objective is played. On the kneel's 25 training
+references, knots at ``T``, ``T + 0.2`` and ``T + 0.5`` s with ``hold_weight`` 0.3 and 5
+iterations take the largest error of the hold from 6.7 to 0.37 deg in the mean (the aim at
+``T`` 0.06 deg), at 0.5 s a motion.
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from predyn.envs.base_env import PredynEnv
+from predyn.envs.env_config import episode_steps
 from predyn.envs.human.joints import JOINT_INDEX
 from predyn.rl.scenarios import PolicySide
 
@@ -57,6 +67,10 @@ AIMING_ARM = (
     "right_wrist_radial_deviation",
 )
 """The joints whose servo targets the correction moves: the arm that holds the rifle's grip."""
+
+HOLDING_AIM: dict[str, Any] = {"knots_s": (0.0, 0.2, 0.5), "hold_weight": 0.3, "iterations": 5}
+"""The options of a correction that holds the aim through a hold of 0.5 s (``predyn eval
+--aim-hold``; see the module docs)."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +92,13 @@ class AimCorrection:
     """Largest offset of a servo target, rad."""
     joints: tuple[str, ...] = field(default=AIMING_ARM)
     """The joints whose servo targets are offset."""
+    knots_s: tuple[float, ...] = ()
+    """Further knots of the offset, s after the task's end (increasing, within the hold): the
+    offset is then piecewise linear in time from ``T - lead_s``, one 2-D aim correction per
+    knot, and constant after the last. None: one constant offset."""
+    hold_weight: float = 0.0
+    """Weight of the hold's sight errors (the frames after ``T + window_steps``) beside the
+    window's, each 1. With it, every iteration is run (the tolerance is on ``T`` alone)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lead_s) and self.lead_s > 0.0):
@@ -93,11 +114,22 @@ class AimCorrection:
                 raise ValueError(f"{name}: {value!r} is not allowed; use a number > 0")
         if not self.joints:
             raise ValueError("joints: give at least one joint")
+        knots = tuple(float(k) for k in self.knots_s)
+        if not all(math.isfinite(k) and k >= 0.0 for k in knots) or any(
+            b <= a for a, b in zip(knots, knots[1:], strict=False)
+        ):
+            raise ValueError(
+                f"knots_s: {self.knots_s!r} is not allowed; use increasing times >= 0 s"
+            )
+        object.__setattr__(self, "knots_s", knots)
+        if not (math.isfinite(self.hold_weight) and self.hold_weight >= 0.0):
+            raise ValueError(f"hold_weight: {self.hold_weight!r} is not allowed; use a number >= 0")
 
     def summary(self) -> dict[str, Any]:
         """The options as plain data (``eval.json``)."""
         out = asdict(self)
         out["joints"] = list(self.joints)
+        out["knots_s"] = list(self.knots_s)
         return out
 
 
@@ -134,6 +166,16 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
                 f"lead_s: {self.config.lead_s} s is not inside the task's "
                 f"{u.task.duration_s} s (at least one control step of {dt} s)"
             )
+        self.last_step = episode_steps(u.task, u.config.control_frequency_hz, u.config.hold_s)
+        self.knot_steps = np.array(
+            [self.start_step] + [self.end_step + round(k / dt) for k in self.config.knots_s]
+        )
+        if np.any(np.diff(self.knot_steps) <= 0) or self.knot_steps[-1] > self.last_step:
+            raise ValueError(
+                f"knots_s: {list(self.config.knots_s)} s must fall at distinct control steps "
+                f"of {dt} s after the correction's start and within the hold's "
+                f"{u.config.hold_s} s"
+            )
         unknown = [n for n in self.config.joints if n not in JOINT_INDEX]
         if unknown:
             raise ValueError(f"joints: {unknown} are not joints of the model")
@@ -148,7 +190,8 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         except ValueError as err:
             raise ValueError(f"aim correction: the predictions cannot reproduce {err}") from err
         self.unwrapped_env = u
-        self.offset_rad = np.zeros(len(self._actuators))
+        self.offsets_rad = np.zeros((len(self.knot_steps), len(self._actuators)))
+        """The offsets at the knots (one row each); :meth:`offset_at` interpolates them."""
         self.last: dict[str, Any] | None = None
 
     # --------------------------------------------------------------------------- gym API
@@ -159,35 +202,56 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
 
     def restart(self) -> None:
         """Forget the last correction: a new episode has started (reset from outside)."""
-        self.offset_rad = np.zeros(len(self._actuators))
+        self.offsets_rad = np.zeros_like(self.offsets_rad)
         self.last = None
 
     def update(self) -> None:
         """Solve the correction if it is its time and it is not solved yet."""
         if self.unwrapped_env.step_count == self.start_step and self.last is None:
             self.last = self.solve()
-            self.offset_rad = np.asarray(self.last["offset_rad"])
+            self.offsets_rad = np.asarray(self.last["offsets_rad"], dtype=float)
+
+    def offset_at(self, step: int, offsets_rad: FloatArray | None = None) -> FloatArray:
+        """The servo targets' offset at control step ``step``, rad.
+
+        Zero before the correction's start, linear between the knots, the last knot's after it.
+        """
+        knots = self.offsets_rad if offsets_rad is None else offsets_rad
+        if step < self.start_step:
+            return np.zeros(knots.shape[1])
+        if len(knots) == 1:
+            return knots[0]
+        return np.array(
+            [np.interp(step, self.knot_steps, knots[:, j]) for j in range(knots.shape[1])]
+        )
+
+    @property
+    def offset_rad(self) -> FloatArray:
+        """The offset the next step's action gets, rad."""
+        return self.offset_at(self.unwrapped_env.step_count)
 
     def step(
         self, action: NDArray[np.float32]
     ) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """Step with the correction added; solve it first at its time."""
         self.update()
-        env_action = self.env_action(action, self.offset_rad)
+        env_action = self.env_action(action)
         obs, reward, terminated, truncated, info = self._side.inner.step(env_action)
         return obs, float(reward), terminated, truncated, info
 
     def env_action(
-        self, action: NDArray[np.float32], offset_rad: FloatArray
+        self, action: NDArray[np.float32], offsets_rad: FloatArray | None = None
     ) -> NDArray[np.float32]:
         """The environment's action for the policy's ``action`` now.
 
-        ``offset_rad`` is added to the corrected servo targets from the correction's start on.
+        The offset at the knots ``offsets_rad`` (the solved one if ``None``), interpolated at
+        the present step, is added to the corrected servo targets from the correction's start on.
         """
         out = np.asarray(self._side.env_action(action), dtype=float)
-        if self.unwrapped_env.step_count >= self.start_step:
+        step = self.unwrapped_env.step_count
+        if step >= self.start_step:
             out = out.copy()
-            out[self._actuators] += offset_rad * self._units
+            out[self._actuators] += self.offset_at(step, offsets_rad) * self._units
         return np.clip(out, -1.0, 1.0).astype(np.float32)
 
     # ------------------------------------------------------------------------ the solve
@@ -195,18 +259,20 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         """The policy's observation of the present state."""
         return self._side.observe()
 
-    def predict(self, offset_rad: FloatArray) -> FloatArray:
-        """Sight errors ``(frames, 2)`` at the objective's frames with ``offset_rad`` from now.
+    def predict(self, offsets_rad: FloatArray) -> FloatArray:
+        """Sight errors ``(frames, 2)`` at the objective's frames, offset from now on.
 
+        ``offsets_rad``: the offset at the knots, one row each. The frames are ``T -
+        window_steps`` to ``T + window_steps``, or to the episode's end if the hold counts.
         NaN where the prediction's physics diverged.
         """
         u, c = self.unwrapped_env, self.config
         first = self.end_step - c.window_steps
-        last = self.end_step + c.window_steps
+        last = self.last_step if c.hold_weight > 0.0 else self.end_step + c.window_steps
         errors = np.full((last - first + 1, 2), np.nan)
         with u.what_if():
             while u.step_count < last:
-                u.advance(self.env_action(self.actor(self.observe()), offset_rad))
+                u.advance(self.env_action(self.actor(self.observe()), offsets_rad))
                 if not np.all(np.isfinite(u.data.qpos)):
                     break
                 if u.step_count >= first:
@@ -233,44 +299,81 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         """The offset for this episode and how the predicted aim error at ``T`` went, deg.
 
         ``predicted_aim_deg``: before the correction, then after each iteration; the offset is
-        the last iteration's whose prediction stayed finite (none if the first did not).
+        the last iteration's whose prediction stayed finite (none if the first did not). With
+        the hold weighted, ``predicted_hold_deg`` is the largest error from ``T`` on, and the
+        offset is that of the iteration whose objective was least (``chosen_iteration``, 0
+        for none). ``offsets_rad``: the offset
+        at each knot; ``offset_rad``: at the first (the correction's start).
         """
         c = self.config
         tick = time.perf_counter()
         jac = self.jacobian()
         pinv = jac.T @ np.linalg.inv(jac @ jac.T + c.damping**2 * np.eye(2))
-        frames = 2 * c.window_steps + 1
+        knots = len(self.knot_steps)
         at_end = c.window_steps
+        hold = c.hold_weight > 0.0
 
-        def offset(v: FloatArray) -> FloatArray:
-            return np.clip(-pinv @ v, -c.max_correction_rad, c.max_correction_rad)
+        def offsets(v: FloatArray) -> FloatArray:
+            return np.clip(
+                -(pinv @ v.reshape(knots, 2).T).T, -c.max_correction_rad, c.max_correction_rad
+            )
 
-        def degrees(errors: FloatArray) -> float:
-            return math.degrees(math.asin(min(1.0, float(np.linalg.norm(errors[at_end])))))
+        def degrees(sine: FloatArray) -> float:
+            return math.degrees(math.asin(min(1.0, float(np.linalg.norm(sine)))))
 
-        v = np.zeros(2)
-        errors = self.predict(np.zeros(len(self._qpos)))
-        predicted = [degrees(errors)]
-        sensitivity = np.tile(np.eye(2), (frames, 1))  # -d(errors)/dv, kinematic at first
+        errors = self.predict(offsets(np.zeros(2 * knots)))
+        frames = len(errors)
+        weights = np.ones(frames)
+        weights[2 * c.window_steps + 1 :] = math.sqrt(c.hold_weight)
+
+        def residual(e: FloatArray) -> FloatArray:
+            return (e * weights[:, None]).ravel()
+
+        v = np.zeros(2 * knots)
+        predicted = [degrees(errors[at_end])]
+        held = [max(degrees(e) for e in errors[at_end:])] if hold else []
         status = "solved" if np.all(np.isfinite(errors)) else "the prediction diverged"
+        # -d(residual)/dv: the kinematic identity for one knot; for more, finite differences
+        sensitivity = np.tile(np.eye(2), (frames, knots)) * np.repeat(weights, 2)[:, None]
+        if knots > 1 and status == "solved":
+            h = 0.005
+            r0 = residual(errors)
+            for i in range(2 * knots):
+                trial = self.predict(offsets(h * np.eye(2 * knots)[i]))
+                if not np.all(np.isfinite(trial)):
+                    status = "the prediction diverged in the finite differences"
+                    break
+                sensitivity[:, i] = -(residual(trial) - r0) / h
+        best = (float(residual(errors) @ residual(errors)), v, 0)
         for iteration in range(1, c.iterations + 1):
-            if status != "solved" or predicted[-1] < c.tolerance_deg:
+            if status != "solved" or (predicted[-1] < c.tolerance_deg and not hold):
                 break
-            r = errors.ravel()
+            r = residual(errors)
             step = np.linalg.lstsq(sensitivity, r, rcond=None)[0]
             if not float(step @ step) > 0.0:
                 break
-            trial = self.predict(offset(v + step))
+            trial = self.predict(offsets(v + step))
             if not np.all(np.isfinite(trial)):
                 status = f"the prediction diverged at iteration {iteration}"
                 break
-            change = trial.ravel() - r
+            change = residual(trial) - r
             sensitivity += np.outer(-change - sensitivity @ step, step) / float(step @ step)
             v, errors = v + step, trial
-            predicted.append(degrees(errors))
-        return {
+            predicted.append(degrees(errors[at_end]))
+            if hold:
+                held.append(max(degrees(e) for e in errors[at_end:]))
+                objective = float(residual(errors) @ residual(errors))
+                if objective < best[0]:
+                    best = (objective, v, iteration)
+        chosen = offsets(best[1] if hold else v)
+        out: dict[str, Any] = {
             "status": status,
-            "offset_rad": offset(v).tolist(),
+            "offset_rad": chosen[0].tolist(),
+            "offsets_rad": chosen.tolist(),
             "predicted_aim_deg": predicted,
             "seconds": time.perf_counter() - tick,
         }
+        if hold:
+            out["predicted_hold_deg"] = held
+            out["chosen_iteration"] = best[2]
+        return out

@@ -214,7 +214,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from predyn.envs.env_config import InvalidEnvOption
-    from predyn.rl.aim_correction import AimCorrection
+    from predyn.rl.aim_correction import HOLDING_AIM, AimCorrection
     from predyn.rl.config import InvalidTrainConfig
     from predyn.rl.dataset import InvalidDataset
     from predyn.rl.evaluate import InvalidEvaluation, evaluate
@@ -222,10 +222,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     try:
         correction = None
-        given = {"lead_s": args.aim_lead, "iterations": args.aim_iterations}
-        given = {k: v for k, v in given.items() if v is not None}
+        given: dict[str, Any] = dict(HOLDING_AIM) if args.aim_hold else {}
+        lead = {"lead_s": args.aim_lead, "iterations": args.aim_iterations}
+        given = {**given, **{k: v for k, v in lead.items() if v is not None}}
         if given and not args.aim_correction:
-            raise InvalidEvaluation("--aim-lead and --aim-iterations go with --aim-correction")
+            raise InvalidEvaluation(
+                "--aim-lead, --aim-iterations and --aim-hold go with --aim-correction"
+            )
         if args.aim_correction:
             try:
                 correction = AimCorrection(**given)
@@ -508,6 +511,13 @@ def add_subcommands(subparsers: Any) -> None:
         type=positive_int,
         metavar="N",
         help="Gauss-Newton iterations of the aim correction (default 3)",
+    )
+    p.add_argument(
+        "--aim-hold",
+        action="store_true",
+        help="the aim correction holds the aim through the hold as well: knots at the task's "
+        "end and 0.2 s and 0.5 s after it, the hold's errors weighted 0.3, 5 iterations "
+        "(about 0.5 s a motion on the kneel)",
     )
     p.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p.set_defaults(func=_cmd_eval)

@@ -107,9 +107,13 @@ class AimExpert:
 
     slow = False
 
-    def __init__(self, actor: Callable[[NDArray[np.float64]], NDArray[np.float32]]) -> None:
+    def __init__(
+        self,
+        actor: Callable[[NDArray[np.float64]], NDArray[np.float32]],
+        config: AimCorrection | None = None,
+    ) -> None:
         self.actor = actor
-        self.config = AimCorrection()
+        self.config = config or AimCorrection()
         self._corrections: dict[int, TerminalAim] = {}
         self.corrected = False
 
@@ -126,7 +130,7 @@ class AimExpert:
         correction = self._corrections[id(slot)]
         correction.update()
         self.corrected = bool(np.any(correction.offset_rad != 0.0))
-        return correction.env_action(self.actor(correction.observe()), correction.offset_rad)
+        return correction.env_action(self.actor(correction.observe()))
 
 
 @dataclass(frozen=True)
@@ -352,12 +356,17 @@ def expert_of(
     kind: str,
     mpc: MPCConfig,
     actor: Callable[[NDArray[np.float64]], NDArray[np.float32]] | None = None,
+    aim: AimCorrection | None = None,
 ) -> Expert:
-    """The expert named by ``bc.expert`` (``aim`` corrects ``actor``, the trained policy)."""
+    """The expert named by ``bc.expert``.
+
+    ``aim`` corrects ``actor``, the trained policy, with the correction ``aim`` (the default
+    :class:`~predyn.rl.aim_correction.AimCorrection` if ``None``).
+    """
     if kind == "mpc":
         return MPCExpert(mpc)
     if kind == "aim":
         if actor is None:
             raise ValueError("bc.expert: aim corrects a policy's own actions; none given")
-        return AimExpert(actor)
+        return AimExpert(actor, aim)
     return ReferenceExpert()

@@ -27,6 +27,7 @@ from predyn.envs.env_config import (
     EnvConfig,
 )
 from predyn.envs.tasks import TASKS
+from predyn.rl.aim_correction import AimCorrection
 from predyn.rl.mpc import MPCConfig
 
 TRAIN_CONFIG_FOLDER = "train"
@@ -134,6 +135,9 @@ class BCConfig:
     """The MPC expert's options (``bc.mpc.samples``, ``bc.mpc.temperature``...): by default
     32 samples and the cost-weighted mean at temperature 0.2, which follows every kneel
     reference where the best sample does not."""
+    aim: AimCorrection = field(default_factory=AimCorrection)
+    """The aim expert's correction (``bc.aim.knots_s``, ``bc.aim.hold_weight``...): by default
+    one constant offset from 0.3 s before the task's end, as ``predyn eval --aim-correction``."""
     action_noise: float = 0.05
     """Noise on the played (not the labelled) actions, so the pairs cover states near the
     expert's path, in normalised action units."""

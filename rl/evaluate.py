@@ -243,14 +243,6 @@ def _end_frame(motion: Motion, duration_s: float) -> int:
     return int(np.argmin(np.abs(motion.times - duration_s)))
 
 
-def end_aim_deg(env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float) -> float:
-    """The aim error at the motion's frame nearest ``duration_s``, deg (NaN: no aim task)."""
-    if not env.task.aim:
-        return math.nan
-    k = _end_frame(motion, duration_s)
-    return float(sight_errors_deg(env, motion.qpos[k : k + 1], target)[0])
-
-
 def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
     """The reference's samples as a :class:`Motion` (contact rows checked at every one)."""
     data = mujoco.MjData(env.model)
@@ -869,6 +861,13 @@ def evaluate(
             progress(
                 f"  aim correction ({solve['status']}): predicted aim error at T "
                 + " -> ".join(f"{a:.2f}" for a in solve["predicted_aim_deg"])
+                + (
+                    " deg, largest in the hold "
+                    + " -> ".join(f"{a:.2f}" for a in solve["predicted_hold_deg"])
+                    + f" (iteration {solve['chosen_iteration']} played)"
+                    if "predicted_hold_deg" in solve
+                    else ""
+                )
                 + f" deg, {1000 * solve['seconds']:.0f} ms"
             )
         if noisy_starts:
@@ -984,26 +983,30 @@ class PolicyCheck:
     def run(self, policy: Any) -> dict[str, Any]:
         """What ``policy`` does from the starts.
 
-        The episodes played and completed, their steps, the mean joint error (deg) and the
-        mean aim error at the task's duration of the first-frame episodes that reach it (deg;
-        NaN if none does, or on a task without aim).
+        The episodes played and completed, their steps, the mean joint error (deg), and of
+        the first-frame episodes that reach the task's duration the mean aim error there and
+        the mean of their largest from there on, as ``aim_hold_deg`` (deg; NaN if none does,
+        or on a task without aim).
         """
-        episodes, aims = [], []
+        episodes, aims, holds = [], [], []
         for first, noisy, table, target in self.starts:
             for seed in range(self.noisy_starts + 1):
                 slot_env, env = first if seed == 0 else noisy
                 episode = run_policy(policy, slot_env, env, table, seed)
                 episodes.append(episode)
                 duration = env.task.duration_s
-                if seed == 0 and episode.motion.times[-1] >= duration - 1e-9:
-                    aims.append(end_aim_deg(env, episode.motion, target, duration))
-        finite = [a for a in aims if math.isfinite(a)]
+                if seed == 0 and env.task.aim and episode.motion.times[-1] >= duration - 1e-9:
+                    k = _end_frame(episode.motion, duration)
+                    tail = sight_errors_deg(env, episode.motion.qpos[k:], target)
+                    aims.append(float(tail[0]))
+                    holds.append(float(tail.max()))
         return {
             "episodes": len(episodes),
             "completed": sum(not e.fell for e in episodes),
             "steps": [e.steps for e in episodes],
             "joint_error_deg": float(np.mean([e.joint_error_deg for e in episodes])),
-            "aim_error_deg": float(np.mean(finite)) if finite else math.nan,
+            "aim_error_deg": float(np.mean(aims)) if aims else math.nan,
+            "aim_hold_deg": float(np.mean(holds)) if holds else math.nan,
         }
 
     def close(self) -> None:

@@ -270,6 +270,7 @@ ADDED_TO_ROUNDS: Mapping[str, Any] = {
     "bc.mpc.clearance_weight": 0.0,
     "bc.mpc.clearance_m": 0.03,
     "bc.corrected_weight": 1.0,
+    "bc.aim": to_dict(TrainConfig())["bc"]["aim"],
 }
 """Options the rounds depend on that were added after rounds had been written, each with the
 value at which the cloning does what it did before the option existed. At that value an option
@@ -320,11 +321,13 @@ def check_score(checked: Mapping[str, Any], expert: str = "mpc") -> tuple[float,
 
 def _check_summary(checked: Mapping[str, Any], noisy_starts: int) -> str:
     """A fit's check in words: episodes completed, their steps, joint and aim errors."""
+    hold = checked.get("aim_hold_deg", math.nan)  # not in checks written before it was
     return (
         f"{checked['completed']} of {checked['episodes']} episodes completed (first frames and "
         f"{noisy_starts} noisy start(s) each), {min(checked['steps'])}-{max(checked['steps'])} "
         f"steps, joint error {checked['joint_error_deg']:.2f} deg, aim error at the task's end "
         f"{checked['aim_error_deg']:.2f} deg (first frames)"
+        + (f", largest in the hold {hold:.2f} deg" if math.isfinite(hold) else "")
     )
 
 
@@ -359,7 +362,7 @@ def behaviour_cloning(
     env = make_scenario_env(config, scenarios)
     env.reset(seed=config.seed + 2)
     rng = np.random.default_rng(config.seed + 2)
-    expert = expert_of(bc.expert, bc.mpc, deterministic_actor(model.policy))
+    expert = expert_of(bc.expert, bc.mpc, deterministic_actor(model.policy), bc.aim)
     if bc.expert == "mpc":
         progress(
             f"behaviour cloning on the MPC's actions ({bc.mpc.samples} samples per step): "

@@ -10,7 +10,7 @@ import pytest
 from conftest import tiny_config
 
 from predyn.envs.human.joints import JOINT_INDEX
-from predyn.rl.aim_correction import AIMING_ARM
+from predyn.rl.aim_correction import AIMING_ARM, AimCorrection
 from predyn.rl.cloning import AimExpert, expert_of
 from predyn.rl.config import InvalidTrainConfig, load_train_config
 from predyn.rl.mpc import MPCConfig
@@ -40,6 +40,16 @@ def test_bad_distillation_options_are_refused(tmp_path):
         load_train_config("aim", {**references, "target_jitter_m": (1.0, -1.0, 0.0)})
     with pytest.raises(ValueError, match="none given"):
         expert_of("aim", MPCConfig())
+    # the correction's options reach the expert: bc.aim
+    corrected = {**aim, "reference_state_init": False}
+    held = load_train_config(
+        "aim", {**corrected, "bc.aim.knots_s": [0.0, 0.2], "bc.aim.hold_weight": 0.3}
+    )
+    assert held.bc.aim == AimCorrection(knots_s=(0.0, 0.2), hold_weight=0.3)
+    expert = expert_of("aim", MPCConfig(), lambda obs: obs.astype(np.float32), held.bc.aim)
+    assert isinstance(expert, AimExpert) and expert.config == held.bc.aim
+    with pytest.raises(InvalidTrainConfig, match="bc.aim.knots_s"):
+        load_train_config("aim", {**corrected, "bc.aim.knots_s": [0.3, 0.1]})
 
 
 def test_jittered_targets_stay_in_their_box_around_the_reference(training_reference):

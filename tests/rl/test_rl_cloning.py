@@ -133,6 +133,7 @@ def test_options_added_later_leave_earlier_rounds_readable(tmp_path):
         "bc.mpc.clearance_weight": 1.0,
         "bc.mpc.clearance_m": 0.05,
         "bc.corrected_weight": 3.0,
+        "bc.aim": {"knots_s": [0.0, 0.2], "hold_weight": 0.3},
     }
     assert away.keys() == ADDED_TO_ROUNDS.keys()
     policy = tmp_path / "policy.zip"
@@ -366,6 +367,10 @@ def test_the_check_of_a_fit_plays_the_episodes_of_predyn_eval(tmp_path, training
     # The aim error where evaluate measures it, at the task's duration (1 s, 50 steps).
     assert row["steps"] >= 50
     assert check["aim_error_deg"] == pytest.approx(row["policy"]["aim_error_deg"], rel=1e-9)
+    # and the hold's largest error as evaluate gives it, from the task's duration on
+    assert check["aim_hold_deg"] == pytest.approx(row["policy"]["aim_hold_deg"], rel=1e-9)
+    assert check["aim_hold_deg"] >= check["aim_error_deg"]
+    assert any("largest in the hold" in line for line in lines)
 
 
 @pytest.mark.slow
