@@ -10,7 +10,7 @@ import pytest
 from conftest import tiny_config
 
 from predyn.envs.human.joints import JOINT_INDEX
-from predyn.rl.aim_correction import AIMING_ARM, AimCorrection
+from predyn.rl.aim_correction import AIMING_ARM, HOLDING_AIM, AimCorrection
 from predyn.rl.cloning import AimExpert, expert_of
 from predyn.rl.config import InvalidTrainConfig, load_train_config
 from predyn.rl.mpc import MPCConfig
@@ -78,15 +78,19 @@ def test_jittered_targets_stay_in_their_box_around_the_reference(training_refere
 
 
 @pytest.mark.slow
-def test_the_experts_labels_are_the_policy_with_its_correction(tiny_run, training_reference):
+@pytest.mark.parametrize("options", [{}, HOLDING_AIM], ids=["constant", "holding"])
+def test_the_experts_labels_are_the_policy_with_its_correction(
+    tiny_run, training_reference, options
+):
     """Before the correction's time the labels are the policy's own actions; from then on they
-    differ on the aiming arm alone, and played, they give the aim the correction predicted."""
+    differ on the aiming arm alone, and played, they give the aim the correction predicted
+    (with the hold's knots, the aim of the iteration it played)."""
     model, _ = load_policy(tiny_run.policy)
     actor = deterministic_actor(model)
     run_config = tiny_config(training_reference, reference_state_init=False)
     env = make_scenario_env(run_config, training_scenarios(run_config))
     env.reset(seed=5)
-    expert = AimExpert(actor)
+    expert = AimExpert(actor, AimCorrection(**options))
     obs, _ = env.reset()
     slot = env.current
     u = slot.unwrapped
@@ -114,7 +118,8 @@ def test_the_experts_labels_are_the_policy_with_its_correction(tiny_run, trainin
     solve = correction.last
     assert solve is not None and solve["status"] == "solved"
     assert corrected_steps > 0
-    assert aim_at_end == pytest.approx(solve["predicted_aim_deg"][-1], abs=1e-6)
+    played = solve.get("chosen_iteration", len(solve["predicted_aim_deg"]) - 1)
+    assert aim_at_end == pytest.approx(solve["predicted_aim_deg"][played], abs=1e-6)
     env.close()
 
 
