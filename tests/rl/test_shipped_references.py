@@ -23,7 +23,7 @@ COPIES = sorted(p for p in KEPT.iterdir() if p.is_dir()) if KEPT.is_dir() else [
 
 
 def test_there_are_kept_references():
-    assert [p.name for p in COPIES] == ["kneel_level", "kneel_level5"]
+    assert [p.name for p in COPIES] == ["kneel_level", "kneel_level5", "kneel_level7"]
 
 
 @pytest.mark.parametrize("copy", COPIES, ids=[p.name for p in COPIES])
@@ -43,18 +43,22 @@ def test_each_copy_holds_every_planned_solution_and_no_motion(copy):
     assert load_dataset(copy) == []  # not references to train on until solved again
 
 
+TRAINED_ON = "kneel_level7"
+"""The kept grid the shipped kneel policy was trained on (49 targets), at ``results/<name>``."""
+
+
 @pytest.fixture(scope="module")
 def middle_again(tmp_path_factory):
-    """The middle target of the kept 25-target kneel grid, solved again from its copy into a
-    ``results/kneel_level5`` of its own (the shipped kneel policy's training references' path)."""
-    copy = KEPT / "kneel_level5"
+    """The middle target of the kept grid the shipped kneel policy was trained on, solved again
+    from its copy into a ``results/<grid>`` of its own (its training references' path)."""
+    copy = KEPT / TRAINED_ON
     manifest = json.loads((copy / "manifest.json").read_text())
     (middle,) = [s for s in manifest["samples"] if s["target"] == [10.0, 0.0, 0.95]]
     plan = plan_samples(middle["target"], middle["target"], grid=(1, 1, 1))
     root = tmp_path_factory.mktemp("again")
     lines: list[str] = []
     result = build_dataset(
-        root / "results" / "kneel_level5",
+        root / "results" / TRAINED_ON,
         "kneel",
         plan,
         {k: v for k, v in manifest["solver"].items() if k != "print_level"},
@@ -68,11 +72,11 @@ def middle_again(tmp_path_factory):
 @pytest.mark.slow
 def test_a_kept_kneel_reference_is_solved_again_to_its_optimum(middle_again):
     """From its kept solution, a few iterations to the same effort and posture (the cold solve
-    of the 9-target grid this one was warm-started from took 655 iterations)."""
+    of the 9-target grid that the kept grids were warm-started from took 655 iterations)."""
     root, copy, key = middle_again
-    (sample,) = load_dataset(root / "results" / "kneel_level5")
+    (sample,) = load_dataset(root / "results" / TRAINED_ON)
     kept = json.loads((copy / "samples" / key / "report.json").read_text())
-    assert sample.report["warm_from"] == f"kneel_level5/{key}"
+    assert sample.report["warm_from"] == f"{TRAINED_ON}/{key}"
     assert sample.report["iterations"] <= 30, sample.report["iterations"]
     assert sample.report["effort"] == pytest.approx(kept["effort"], rel=REFERENCE_EFFORT_RTOL)
     with (
@@ -92,7 +96,7 @@ def test_the_shipped_kneel_policy_kneels_on_its_reference_solved_again(middle_ag
     lines: list[str] = []
     result = evaluate(
         POLICIES / "kneel.zip",
-        [Path("results/kneel_level5")],
+        [Path("results") / TRAINED_ON],
         root / "eval",
         record=False,
         noisy_starts=2,
