@@ -95,7 +95,7 @@ class AimCorrection:
     knots_s: tuple[float, ...] = ()
     """Further knots of the offset, s after the task's end (increasing, within the hold): the
     offset is then piecewise linear in time from ``T - lead_s``, one 2-D aim correction per
-    knot, and constant after the last. None: one constant offset."""
+    knot, and constant after the last. Empty: one constant offset."""
     hold_weight: float = 0.0
     """Weight of the hold's sight errors (the frames after ``T + window_steps``) beside the
     window's, each 1. With it, every iteration is run (the tolerance is on ``T`` alone)."""
@@ -302,8 +302,8 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         the last iteration's whose prediction stayed finite (none if the first did not). With
         the hold weighted, ``predicted_hold_deg`` is the largest error from ``T`` on, and the
         offset is that of the iteration whose objective was least (``chosen_iteration``, 0
-        for none). ``offsets_rad``: the offset
-        at each knot; ``offset_rad``: at the first (the correction's start).
+        for none). ``offsets_rad``: the offset at each knot; ``offset_rad``: at the first (the
+        correction's start).
         """
         c = self.config
         tick = time.perf_counter()
