@@ -861,14 +861,15 @@ def evaluate(
             progress(
                 f"  aim correction ({solve['status']}): predicted aim error at T "
                 + " -> ".join(f"{a:.2f}" for a in solve["predicted_aim_deg"])
+                + " deg"
                 + (
-                    " deg, largest in the hold "
+                    ", largest in the hold "
                     + " -> ".join(f"{a:.2f}" for a in solve["predicted_hold_deg"])
-                    + f" (iteration {solve['chosen_iteration']} played)"
+                    + f" deg (iteration {solve['chosen_iteration']} played)"
                     if "predicted_hold_deg" in solve
                     else ""
                 )
-                + f" deg, {1000 * solve['seconds']:.0f} ms"
+                + f", {1000 * solve['seconds']:.0f} ms"
             )
         if noisy_starts:
             row["noisy"] = _noisy_episodes(

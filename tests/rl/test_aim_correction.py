@@ -146,13 +146,14 @@ def test_a_correction_over_the_hold_predicts_its_episode(tmp_path, tiny_run, tra
     the hold are those the chosen iteration predicted, and the hold is steadier than with
     the constant offset of the default correction."""
     hold = AimCorrection(knots_s=(0.0, 0.2, 0.5), hold_weight=0.3, iterations=4)
+    lines: list[str] = []
     runs = {
         name: evaluate(
             tiny_run.policy,
             [training_reference],
             tmp_path / name,
             record=False,
-            progress=lambda _: None,
+            progress=lines.append,
             aim_correction=correction,
         )["targets"][0]
         for name, correction in (("constant", AimCorrection()), ("hold", hold))
@@ -170,3 +171,4 @@ def test_a_correction_over_the_hold_predicts_its_episode(tmp_path, tiny_run, tra
     )
     assert solve["predicted_hold_deg"][chosen] < solve["predicted_hold_deg"][0]
     assert row["policy"]["aim_hold_deg"] < runs["constant"]["policy"]["aim_hold_deg"]
+    assert any(f"deg (iteration {chosen} played)" in line for line in lines)
