@@ -201,10 +201,7 @@ def motion_figures(
     discomfort = np.array(
         [rewards.joint_discomfort(row[7:], env.joint_lower, env.joint_upper) for row in q]
     )
-    aim = hold = math.nan
-    if env.task.aim:  # one pass over the frames from the task's end: the first, the largest
-        tail = sight_errors_deg(env, motion.qpos[_end_frame(motion, duration_s) :], target)
-        aim, hold = float(tail[0]), float(tail.max())
+    aim, hold = end_aim_deg(env, motion, target, duration_s)
     margin = math.inf
     for k in range(len(motion.times)):
         if not motion.active[k].any():
@@ -241,6 +238,20 @@ def sight_errors_deg(env: PredynEnv, qpos: FloatArray, target: FloatArray) -> Fl
 def _end_frame(motion: Motion, duration_s: float) -> int:
     """Index of the motion's frame nearest ``duration_s`` (its last, if it ends before)."""
     return int(np.argmin(np.abs(motion.times - duration_s)))
+
+
+def end_aim_deg(
+    env: PredynEnv, motion: Motion, target: FloatArray, duration_s: float
+) -> tuple[float, float]:
+    """The aim errors at the task's end and the largest after it, deg (NaN without aim).
+
+    ``aim_error_deg`` and ``aim_hold_deg``: the sight error at the motion's frame nearest
+    ``duration_s``, and the largest from there on, in one pass over those frames.
+    """
+    if not env.task.aim:
+        return math.nan, math.nan
+    tail = sight_errors_deg(env, motion.qpos[_end_frame(motion, duration_s) :], target)
+    return float(tail[0]), float(tail.max())
 
 
 def solver_motion(env: PredynEnv, reference: Reference) -> Motion:
@@ -997,10 +1008,9 @@ class PolicyCheck:
                 episodes.append(episode)
                 duration = env.task.duration_s
                 if seed == 0 and env.task.aim and episode.motion.times[-1] >= duration - 1e-9:
-                    k = _end_frame(episode.motion, duration)
-                    tail = sight_errors_deg(env, episode.motion.qpos[k:], target)
-                    aims.append(float(tail[0]))
-                    holds.append(float(tail.max()))
+                    aim, hold = end_aim_deg(env, episode.motion, target, duration)
+                    aims.append(aim)
+                    holds.append(hold)
         return {
             "episodes": len(episodes),
             "completed": sum(not e.fell for e in episodes),
