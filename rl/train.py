@@ -321,7 +321,7 @@ def check_score(checked: Mapping[str, Any], expert: str = "mpc") -> tuple[float,
 
 def _check_summary(checked: Mapping[str, Any], noisy_starts: int) -> str:
     """A fit's check in words: episodes completed, their steps, joint and aim errors."""
-    hold = checked.get("aim_hold_deg", math.nan)  # not in checks written before it was
+    hold = checked["aim_hold_deg"]
     return (
         f"{checked['completed']} of {checked['episodes']} episodes completed (first frames and "
         f"{noisy_starts} noisy start(s) each), {min(checked['steps'])}-{max(checked['steps'])} "
