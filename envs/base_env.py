@@ -69,6 +69,7 @@ from predyn.envs.contact import (
 from predyn.envs.env_config import (
     EnvConfig,
     InvalidEnvOption,
+    episode_steps,
     make_env_config,
     target_point,
 )
@@ -404,6 +405,11 @@ class PredynEnv(gym.Env[FloatArray, NDArray[np.float32]], utils.EzPickle):
             "end_effectors": self._ref_ee[i],
             "com": self._ref_com[i],
         }
+
+    @property
+    def episode_steps(self) -> int:
+        """Control steps in an episode: the task's duration and the hold (``hold_s``)."""
+        return episode_steps(self.task, self.config.control_frequency_hz, self.config.hold_s)
 
     # -------------------------------------------------------------------------- features
     @property

@@ -49,7 +49,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from predyn.envs.base_env import PredynEnv
-from predyn.envs.env_config import episode_steps
 from predyn.envs.human.joints import JOINT_INDEX
 from predyn.rl.scenarios import PolicySide
 
@@ -166,7 +165,7 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
                 f"lead_s: {self.config.lead_s} s is not inside the task's "
                 f"{u.task.duration_s} s (at least one control step of {dt} s)"
             )
-        self.last_step = episode_steps(u.task, u.config.control_frequency_hz, u.config.hold_s)
+        self.last_step = u.episode_steps
         self.knot_steps = np.array(
             [self.start_step] + [self.end_step + round(k / dt) for k in self.config.knots_s]
         )

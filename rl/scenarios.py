@@ -117,8 +117,7 @@ class TaskClock(gym.Wrapper[FloatArray, Any, FloatArray, Any]):
 
     def __init__(self, env: gym.Env[FloatArray, Any]) -> None:
         super().__init__(env)
-        u = cast(PredynEnv, env.unwrapped)
-        self.episode_steps = episode_steps(u.task, u.config.control_frequency_hz, u.config.hold_s)
+        self.episode_steps = cast(PredynEnv, env.unwrapped).episode_steps
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """Step, truncating at the end of the task's episode."""
@@ -133,7 +132,7 @@ class ReferenceTable:
 
     def __init__(self, reference: Reference, env: PredynEnv) -> None:
         dt = env.config.control_dt
-        steps = episode_steps(env.task, env.config.control_frequency_hz, env.config.hold_s) + 1
+        steps = env.episode_steps + 1
         times = np.minimum(np.arange(steps) * dt, reference.times[-1])
 
         def sample(values: FloatArray) -> FloatArray:

@@ -176,6 +176,13 @@ def test_registered_time_limits():
     for env_id, _, task in ENVIRONMENTS:
         spec = gym.spec(env_id)
         assert spec.max_episode_steps == round((task.duration_s + 0.5) * 100)
+        # the environment's own count, at its options: the duration and the hold
+        env = gym.make(env_id)
+        assert env.unwrapped.episode_steps == spec.max_episode_steps
+        env.close()
+        env = gym.make(env_id, control_frequency_hz=50.0, hold_s=0.2)
+        assert env.unwrapped.episode_steps == round((task.duration_s + 0.2) * 50)
+        env.close()
 
 
 def test_prone_schedule_follows_table_4_2():
