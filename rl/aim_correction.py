@@ -218,11 +218,12 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         knots = self.offsets_rad if offsets_rad is None else offsets_rad
         if step < self.start_step:
             return np.zeros(knots.shape[1])
-        if len(knots) == 1:
-            return knots[0]
-        return np.array(
-            [np.interp(step, self.knot_steps, knots[:, j]) for j in range(knots.shape[1])]
-        )
+        k = int(np.searchsorted(self.knot_steps, step, side="right")) - 1
+        if k >= len(knots) - 1:
+            return knots[-1]
+        # np.interp's arithmetic, on all the joints at once (the same values to the bit)
+        slope = (knots[k + 1] - knots[k]) / (self.knot_steps[k + 1] - self.knot_steps[k])
+        return slope * (step - self.knot_steps[k]) + knots[k]
 
     @property
     def offset_rad(self) -> FloatArray:
@@ -333,8 +334,9 @@ class TerminalAim(gym.Wrapper[FloatArray, NDArray[np.float32], FloatArray, NDArr
         held = [max(degrees(e) for e in errors[at_end:])] if hold else []
         status = "solved" if np.all(np.isfinite(errors)) else "the prediction diverged"
         # -d(residual)/dv: the kinematic identity for one knot; for more, finite differences
-        sensitivity = np.tile(np.eye(2), (frames, knots)) * np.repeat(weights, 2)[:, None]
+        sensitivity = np.tile(np.eye(2), (frames, 1)) * np.repeat(weights, 2)[:, None]
         if knots > 1 and status == "solved":
+            sensitivity = np.empty((2 * frames, 2 * knots))
             h = 0.005
             r0 = residual(errors)
             for i in range(2 * knots):

@@ -10,7 +10,7 @@ import pytest
 from conftest import POLICIES
 
 from predyn.cli import main
-from predyn.rl.aim_correction import AimCorrection, TerminalAim
+from predyn.rl.aim_correction import HOLDING_AIM, AimCorrection, TerminalAim
 from predyn.rl.evaluate import InvalidEvaluation, evaluate
 from predyn.rl.scenarios import ENV_IDS
 from predyn.rl.train import deterministic_actor, load_policy
@@ -145,7 +145,7 @@ def test_a_correction_over_the_hold_predicts_its_episode(tmp_path, tiny_run, tra
     """With knots through the hold and its errors weighted, the episode's aim at T and over
     the hold are those the chosen iteration predicted, and the hold is steadier than with
     the constant offset of the default correction."""
-    hold = AimCorrection(knots_s=(0.0, 0.2, 0.5), hold_weight=0.3, iterations=4)
+    hold = AimCorrection(**HOLDING_AIM)
     lines: list[str] = []
     runs = {
         name: evaluate(
